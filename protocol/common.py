@@ -1,0 +1,150 @@
+"""Value types shared by every message: the base model, arrays, images, poses, errors.
+
+Every top-level message (a request or a reply) derives from ``Message`` and carries
+``schema_version``. Value types nested inside messages (``Pose``, ``NDArray``, ``Image``) do
+not repeat it: the message around them is versioned.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from protocol.actions import NUM_ACTIONS, Action
+from protocol.version import SCHEMA_VERSION
+
+__all__ = [
+    "Action",
+    "NUM_ACTIONS",
+    "SCHEMA_VERSION",
+    "Message",
+    "Value",
+    "NDArray",
+    "Image",
+    "Pose",
+    "ErrorCode",
+    "ErrorReply",
+    "MAX_ARRAY_BYTES",
+    "DTYPES",
+]
+
+MAX_ARRAY_BYTES = 64 * 1024 * 1024
+"""Largest array a message may carry, bytes (checked from dtype and shape before any copy)."""
+
+DTYPES = ("uint8", "int8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool")
+"""The dtypes an array may have on the wire. Byte order is little-endian, C order."""
+
+WorkspaceName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        description="workspace name: letters, digits, '_', '.', '-'",
+    ),
+]
+
+
+class Value(BaseModel):
+    """A nested value type: strict about unknown fields, not versioned on its own."""
+
+    model_config = ConfigDict(extra="forbid", frozen=False)
+
+
+class Message(Value):
+    """A top-level message: every request and reply. Carries the schema version."""
+
+    schema_version: int = Field(
+        SCHEMA_VERSION, description="wire schema version; a service rejects any other"
+    )
+
+
+class NDArray(Value):
+    """A numpy array: dtype from a whitelist, shape, and the raw little-endian C-order bytes."""
+
+    dtype: Literal["uint8", "int8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool"]
+    shape: list[Annotated[int, Field(ge=0)]] = Field(max_length=8)
+    data: bytes = Field(description="raw bytes, little-endian, C order; len = prod(shape) * itemsize")
+
+    @model_validator(mode="after")
+    def _size_matches(self) -> "NDArray":
+        itemsize = np.dtype(self.dtype).itemsize
+        count = 1
+        for n in self.shape:
+            count *= n
+        nbytes = count * itemsize
+        if nbytes > MAX_ARRAY_BYTES:
+            raise ValueError(f"array of shape {self.shape} and dtype {self.dtype} is {nbytes} bytes, over the limit of {MAX_ARRAY_BYTES}")
+        if len(self.data) != nbytes:
+            raise ValueError(f"data holds {len(self.data)} bytes but shape {self.shape} and dtype {self.dtype} need {nbytes}")
+        return self
+
+    @classmethod
+    def of(cls, array: np.ndarray) -> "NDArray":
+        a = np.asarray(array)
+        name = a.dtype.name
+        if name not in DTYPES:
+            raise ValueError(f"dtype {name} cannot go on the wire; allowed: {', '.join(DTYPES)}")
+        a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+        return cls(dtype=name, shape=list(a.shape), data=a.tobytes())
+
+    def to_numpy(self) -> np.ndarray:
+        """A read-only view on the bytes (no copy)."""
+        return np.frombuffer(self.data, dtype=np.dtype(self.dtype).newbyteorder("<")).reshape(self.shape)
+
+
+class Image(Value):
+    """An RGB image (uint8, rows from the top), as PNG bytes or as a raw array.
+
+    ``png``: the PNG file's bytes (OpenCV writes it; any PNG decoder reads it; channels RGB
+    in the decoded picture). ``raw``: ``array`` holds uint8 (H, W, 3) RGB, or (N, H, W, 3)
+    for a batch.
+    """
+
+    format: Literal["raw", "png"]
+    array: NDArray | None = Field(None, description="format raw: uint8 (H, W, 3) or (N, H, W, 3), RGB")
+    png: bytes | None = Field(None, description="format png: the PNG file bytes")
+
+    @model_validator(mode="after")
+    def _one_body(self) -> "Image":
+        if self.format == "raw":
+            if self.array is None or self.png is not None:
+                raise ValueError("format raw needs 'array' and no 'png'")
+            if self.array.dtype != "uint8" or len(self.array.shape) not in (3, 4) or self.array.shape[-1] != 3:
+                raise ValueError(f"a raw image must be uint8 (H, W, 3) or (N, H, W, 3), got {self.array.dtype} {self.array.shape}")
+        else:
+            if self.png is None or self.array is not None:
+                raise ValueError("format png needs 'png' and no 'array'")
+            if len(self.png) > MAX_ARRAY_BYTES:
+                raise ValueError("png is over the size limit")
+        return self
+
+
+class Pose(Value):
+    """A robot pose in the world frame: x, y in metres; psi in degrees counter-clockwise from +x."""
+
+    x: float = Field(description="metres, world frame")
+    y: float = Field(description="metres, world frame")
+    psi: float = Field(description="heading, degrees counter-clockwise from +x, world frame")
+
+
+class ErrorCode(str, Enum):
+    bad_request = "bad_request"
+    version_mismatch = "version_mismatch"
+    not_found = "not_found"
+    not_ready = "not_ready"
+    internal = "internal"
+
+
+class ErrorReply(Message):
+    """What a service answers when it cannot answer the request.
+
+    It comes back as a Zenoh error reply (``reply_err``), its payload this message in msgpack.
+    """
+
+    code: ErrorCode
+    message: str = Field(description="a sentence a person understands")
+    field: str | None = Field(None, description="dotted path of the offending field, e.g. 'poses.3.x'")

@@ -1,0 +1,30 @@
+"""Embedding messages: first-person RRE (600 classes) and the local map descriptor (50 cells)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from protocol.common import Image, Message, NDArray
+
+
+class FpvEmbedRequest(Message):
+    images: Image = Field(description="uint8 RGB (N, H, W, 3) raw, or one PNG; any size, resized to the model's input")
+    k: int | None = Field(None, ge=1, le=600, description="top-K of the reciprocal-rank embedding; default: the artefact's")
+
+
+class FpvEmbedReply(Message):
+    rre: NDArray = Field(description="float32 (N, 600), L1-normalised reciprocal-rank embedding")
+    top1: list[int] = Field(description="most probable place class i = cell*12 + heading bin")
+    k: int
+
+
+class LmdEmbedRequest(Message):
+    maps: Image = Field(description="uint8 RGB local maps (N, S, S, 3), egocentric, heading up, black = unknown")
+    k: int | None = Field(None, ge=1, le=50)
+
+
+class LmdEmbedReply(Message):
+    phi_deg: list[float] = Field(description="rotation, degrees counter-clockwise, that takes each map into its canonical frame")
+    rre: NDArray = Field(description="float32 (N, 50), L1-normalised reciprocal-rank embedding over place cells")
+    top1: list[int] = Field(description="most probable place cell 0..49")
+    k: int

@@ -1,0 +1,77 @@
+"""One example of every message, for the golden test vectors and the docs.
+
+The vectors in ``protocol/vectors/`` are these examples encoded: ``<Model>.msgpack`` (the
+bytes a conforming encoder produces) and ``<Model>.json`` (the same message as JSON, ``bytes``
+fields in base64).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel
+
+from protocol import distill, embedding, evaluate, mesh, oracle, sim, student, teacher
+from protocol.common import ErrorCode, ErrorReply, Image, NDArray, Pose
+
+SAFE = [True, True, False, True, True, True, True, True, True, True, False, True, True]
+
+
+def _img(n: int, s: int) -> Image:
+    a = (np.arange(n * s * s * 3, dtype=np.int64) % 251).astype(np.uint8).reshape(n, s, s, 3)
+    return Image(format="raw", array=NDArray.of(a))
+
+
+def _vec(*shape: int, dtype=np.float32) -> NDArray:
+    a = np.linspace(0.0, 1.0, int(np.prod(shape)), dtype=np.float64).reshape(shape)
+    return NDArray.of(a.astype(dtype))
+
+
+def examples() -> dict[str, BaseModel]:
+    """Model name -> an example instance. Every message model has one."""
+    pose = Pose(x=1.25, y=-0.5, psi=90.0)
+    state = sim.EpisodeState(episode="7-0", step=3, pose=pose, safe=SAFE, collided=False, done=False,
+                             success=False, path_length_m=1.5, collisions=0)
+    observe = sim.ObserveSpec(fpv=True, fpv_size=16, local_map=True, local_map_size=11)
+    sample = distill.KdSample(workspace="apartment", episode="7-0", step=3, lmd=_vec(50), phi_deg=-32.5, shift=11,
+                              target=_vec(13), safe=NDArray.of(np.array(SAFE)), merged=2)
+    ex: list[BaseModel] = [
+        ErrorReply(code=ErrorCode.bad_request, message="StepRequest.actions.0: Input should be less than or equal to 12", field="actions.0"),
+        mesh.HealthRequest(),
+        mesh.HealthReply(service="sim", instance="host-42", version="0.1.0", uptime_s=12.5, workspaces=["apartment"],
+                         requests=10, errors=1, endpoints=["lmdpgn/sim/apartment/step"]),
+        sim.InfoRequest(include_grid=True),
+        sim.InfoReply(workspace="apartment", kind="builtin", source="generate.apartment seed 1", resolution_m=0.1,
+                      origin=(0.0, 0.0), grid=NDArray.of(np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)),
+                      goal=(0.15, 0.15), goal_radius_m=0.25, start_distance_m=(1.0, 8.0), free_bbox=(0.1, 0.1, 0.2, 0.2),
+                      robot_radius_m=0.18, step_m=0.5, eval_step_limit=50, train_step_limit=4, local_map_radius_m=2.5),
+        sim.ObserveSpec(),
+        sim.ResetRequest(count=1, seed=7, step_limit=50, starts=[pose], observe=observe),
+        sim.StepRequest(episodes=["7-0"], actions=[4], observe=observe),
+        sim.Observations(workspace="apartment", states=[state], fpv=_img(1, 16), local_map=_img(1, 11)),
+        sim.RenderRequest(poses=NDArray.of(np.array([[1.25, -0.5, 90.0]])), observe=observe, seed=3),
+        sim.RenderReply(fpv=_img(1, 16), local_map=_img(1, 11), safe=NDArray.of(np.array([SAFE]))),
+        sim.PoseUpdate(workspace="apartment", episode="7-0", step=3, pose=pose, done=False, success=False),
+        oracle.DistanceRequest(poses=[pose]),
+        oracle.DistanceReply(distances_m=[3.2, None]),
+        oracle.RewardRequest(transitions=[oracle.Transition(before=pose, after=Pose(x=1.25, y=0.0, psi=90.0))]),
+        oracle.RewardReply(rewards_m=[0.5], distances_m=[2.7]),
+        oracle.BestActionRequest(poses=[pose]),
+        oracle.BestActionReply(actions=[1], distances_m=[3.2]),
+        embedding.FpvEmbedRequest(images=_img(1, 16), k=20),
+        embedding.FpvEmbedReply(rre=_vec(1, 600), top1=[37], k=20),
+        embedding.LmdEmbedRequest(maps=_img(1, 11), k=5),
+        embedding.LmdEmbedReply(phi_deg=[-32.5], rre=_vec(1, 50), top1=[3], k=5),
+        teacher.RanksRequest(states=_vec(1, 600), safe=NDArray.of(np.array([SAFE]))),
+        teacher.RanksReply(q=_vec(1, 13), ranks=NDArray.of(np.arange(13, dtype=np.int16).reshape(1, 13)), targets=_vec(1, 13)),
+        teacher.ActRequest(states=_vec(1, 600), safe=NDArray.of(np.array([SAFE]))),
+        teacher.ActReply(actions=[5]),
+        sample,
+        distill.DatasetRequest(offset=0, limit=256, merged=True),
+        distill.DatasetReply(samples=[sample], total=1, next_offset=None),
+        student.StudentActRequest(local_maps=_img(1, 11), safe=NDArray.of(np.array([SAFE]))),
+        student.StudentActReply(actions=[3], probs=_vec(1, 13)),
+        evaluate.ScoreRequest(planner="oracle", episodes=100, seed=0, step_limit=50),
+        evaluate.ScoreReply(workspace="apartment", planner="oracle", episodes=100, success_rate=0.98,
+                            success_ci95=(0.93, 0.994), spl=0.91, mean_final_distance_m=0.12, collisions_per_episode=0.0, seed=0),
+    ]
+    return {type(m).__name__: m for m in ex}

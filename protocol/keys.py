@@ -1,0 +1,127 @@
+"""Every key expression of the mesh, and the one registry of endpoints.
+
+Keys are ``{prefix}/{template}`` with the template's ``{parameters}`` filled in. The prefix
+defaults to ``lmdpgn`` and is overridden by the ``LMDPGN_PREFIX`` environment variable or the
+``prefix`` argument. Parameters are validated so that no wildcard (``*``, ``**``), selector
+(``$``, ``?``, ``#``) or separator (``/``) can be smuggled into a key.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import string
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel
+
+from protocol import distill, embedding, evaluate, mesh, oracle, sim, student, teacher
+
+DEFAULT_PREFIX = "lmdpgn"
+_PARAM = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_PREFIX = re.compile(r"^[A-Za-z0-9_.-]{1,64}(/[A-Za-z0-9_.-]{1,64}){0,3}$")
+
+Kind = Literal["query", "publish", "liveliness"]
+
+
+def prefix(explicit: str | None = None) -> str:
+    """The key prefix in force: the argument, else ``LMDPGN_PREFIX``, else ``lmdpgn``."""
+    p = explicit or os.environ.get("LMDPGN_PREFIX") or DEFAULT_PREFIX
+    if not _PREFIX.match(p):
+        raise ValueError(f"key prefix {p!r} must be 1-4 chunks of letters, digits, '_', '.', '-' separated by '/'")
+    return p
+
+
+def check_param(name: str, value: str) -> str:
+    """Return ``value`` if it is safe inside a key expression, else raise ValueError."""
+    if not isinstance(value, str) or not _PARAM.match(value) or value in (".", ".."):
+        raise ValueError(
+            f"{name} {value!r} cannot go into a key expression: use 1-64 letters, digits, '_', '.' or '-' "
+            "(no '/', '*', '$', '?', '#', spaces)"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """One place on the mesh: a key template, its kind, and its messages."""
+
+    template: str
+    kind: Kind
+    request: type[BaseModel] | None
+    reply: type[BaseModel] | None
+    doc: str
+
+    @property
+    def params(self) -> list[str]:
+        return [f for _, f, _, _ in string.Formatter().parse(self.template) if f]
+
+    def key(self, prefix_: str | None = None, **params: str) -> str:
+        """The concrete key, every parameter checked."""
+        missing = set(self.params) - set(params)
+        extra = set(params) - set(self.params)
+        if missing or extra:
+            raise TypeError(f"{self.template} takes {self.params}; missing {sorted(missing)}, unexpected {sorted(extra)}")
+        checked = {k: check_param(k, v) for k, v in params.items()}
+        return f"{prefix(prefix_)}/{self.template.format(**checked)}"
+
+    def pattern(self, prefix_: str | None = None, **params: str) -> str:
+        """A key expression with ``*`` for every parameter not given (for serving all workspaces)."""
+        filled = {p: check_param(p, params[p]) if p in params else "*" for p in self.params}
+        return f"{prefix(prefix_)}/{self.template.format(**filled)}"
+
+    def parse(self, key: str, prefix_: str | None = None) -> dict[str, str]:
+        """The parameters of a concrete key of this endpoint."""
+        rx = re.escape(f"{prefix(prefix_)}/{self.template}")
+        for p in self.params:
+            rx = rx.replace(re.escape("{" + p + "}"), f"(?P<{p}>[^/]+)")
+        m = re.fullmatch(rx, str(key))
+        if not m:
+            raise ValueError(f"key {key!r} is not of the form {self.template}")
+        return m.groupdict()
+
+
+ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None, "liveliness token: the service instance is up")
+HEALTH = Endpoint("{service}/{instance}/health", "query", mesh.HealthRequest, mesh.HealthReply, "version, uptime, workspaces, requests served, errors")
+
+SIM_INFO = Endpoint("sim/{workspace}/info", "query", sim.InfoRequest, sim.InfoReply, "workspace facts: grid, goal, start range, free-space box")
+SIM_RESET = Endpoint("sim/{workspace}/reset", "query", sim.ResetRequest, sim.Observations, "start episodes; first observations")
+SIM_STEP = Endpoint("sim/{workspace}/step", "query", sim.StepRequest, sim.Observations, "apply one action to each of several episodes")
+SIM_RENDER = Endpoint("sim/{workspace}/render", "query", sim.RenderRequest, sim.RenderReply, "batched rendering of arbitrary poses, for data sets")
+SIM_POSE = Endpoint("sim/{workspace}/pose/{episode}", "publish", None, sim.PoseUpdate, "live pose of a running episode")
+
+ORACLE_DISTANCE = Endpoint("oracle/{workspace}/distance", "query", oracle.DistanceRequest, oracle.DistanceReply, "geodesic distances to the goal (training only)")
+ORACLE_REWARD = Endpoint("oracle/{workspace}/reward", "query", oracle.RewardRequest, oracle.RewardReply, "geodesic progress of transitions (training only)")
+ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.BestActionRequest, oracle.BestActionReply, "the safe action geodesically closest to the goal")
+
+EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply, "first-person images to 600-dim RRE")
+EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the 50-dim LMD RRE")
+
+TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets")
+TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher")
+
+KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made")
+KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged")
+
+STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply, "any student, any language: local maps to actions")
+
+EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on a workspace")
+
+ENDPOINTS: list[Endpoint] = [
+    ALIVE, HEALTH,
+    SIM_INFO, SIM_RESET, SIM_STEP, SIM_RENDER, SIM_POSE,
+    ORACLE_DISTANCE, ORACLE_REWARD, ORACLE_BEST_ACTION,
+    EMBED_FPV, EMBED_LMD,
+    TEACHER_RANKS, TEACHER_ACT,
+    KD_SAMPLES, KD_DATASET,
+    STUDENT_ACT,
+    EVAL_SCORE,
+]  # fmt: skip
+
+
+def alive_pattern(prefix_: str | None = None, service: str | None = None) -> str:
+    """Liveliness key expression matching every instance (of one service, if given)."""
+    if service:
+        return f"{prefix(prefix_)}/alive/{check_param('service', service)}/*"
+    return f"{prefix(prefix_)}/alive/*/*"

@@ -1,0 +1,38 @@
+"""Oracle messages (training and evaluation only): geodesic distances, rewards, best actions."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from protocol.common import Message, Pose, Value
+
+
+class DistanceRequest(Message):
+    poses: list[Pose] = Field(min_length=1, max_length=4096, description="world frame")
+
+
+class DistanceReply(Message):
+    distances_m: list[float | None] = Field(description="geodesic distance to the goal, metres; null where unreachable")
+
+
+class Transition(Value):
+    before: Pose
+    after: Pose
+
+
+class RewardRequest(Message):
+    transitions: list[Transition] = Field(min_length=1, max_length=4096)
+
+
+class RewardReply(Message):
+    rewards_m: list[float] = Field(description="d(before) - d(after), metres of geodesic progress; 0 where either is unreachable")
+    distances_m: list[float | None] = Field(description="d(after), metres")
+
+
+class BestActionRequest(Message):
+    poses: list[Pose] = Field(min_length=1, max_length=4096, description="world frame")
+
+
+class BestActionReply(Message):
+    actions: list[int] = Field(description="best safe action per pose, robot frame, 0..12")
+    distances_m: list[float | None] = Field(description="geodesic distance of each pose, metres")

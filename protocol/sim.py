@@ -1,0 +1,138 @@
+"""Simulator messages: workspace facts, episodes, batched rendering, live poses.
+
+Frames: poses are world frame (metres; psi in degrees counter-clockwise from +x). The safe mask
+and actions are in the robot's own frame (action k >= 1 turns by (k-1)*30 degrees, then moves
+0.5 m). First-person images: uint8 RGB, row 0 at the top. Local maps: uint8 RGB, egocentric,
+robot at the centre pixel, heading up (row 0 is ahead), 0.1 m per pixel at 51 x 51, black =
+unknown.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from protocol.actions import NUM_ACTIONS
+from protocol.common import Image, Message, NDArray, Pose, Value
+
+ActionIndex = Annotated[int, Field(ge=0, le=NUM_ACTIONS - 1)]
+EpisodeId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+class InfoRequest(Message):
+    """Ask a simulator for the facts of one workspace."""
+
+    include_grid: bool = Field(True, description="send the occupancy grid (uint8 H x W) too")
+
+
+class InfoReply(Message):
+    workspace: str
+    kind: Literal["builtin", "map"]
+    source: str = Field(description="generator and seed, or map file and crop")
+    resolution_m: float = Field(description="metres per grid cell")
+    origin: tuple[float, float] = Field(description="world (x, y) metres of the outer corner of cell (0, 0)")
+    grid: NDArray | None = Field(None, description="uint8 (H, W): 0 free, 1 occupied, 2 unknown; row 0 = lowest y")
+    goal: tuple[float, float] = Field(description="goal point, world frame, metres")
+    goal_radius_m: float = Field(description="success when the robot's centre is this close to the goal")
+    start_distance_m: tuple[float, float] = Field(description="geodesic range of episode starts, metres")
+    free_bbox: tuple[float, float, float, float] = Field(description="bounding box of free space (x_min, y_min, x_max, y_max), metres")
+    robot_radius_m: float
+    step_m: float = Field(description="length of every move, metres")
+    eval_step_limit: int = Field(description="steps per evaluation episode (50)")
+    train_step_limit: int = Field(description="steps per teacher training episode (4)")
+    local_map_radius_m: float
+
+
+class ObserveSpec(Value):
+    """What to render with each observation."""
+
+    fpv: bool = Field(True, description="first-person image")
+    fpv_size: int = Field(64, ge=16, le=224, description="first-person image side, pixels")
+    local_map: bool = Field(True, description="egocentric local map")
+    local_map_size: int = Field(51, ge=11, le=255, description="local map side, pixels (51 = 0.1 m per pixel)")
+    noise: bool = Field(False, description="lighting and pixel noise on images, SLAM error on local maps")
+    image_format: Literal["raw", "png"] = Field("raw", description="raw arrays (fast) or PNG")
+
+
+class ResetRequest(Message):
+    """Start ``count`` episodes. Episode k of seed s has id '{s}-{k}' and its own generator."""
+
+    count: int = Field(1, ge=1, le=1024)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    step_limit: int = Field(50, ge=1, le=10_000, description="steps before the episode ends unsuccessful")
+    starts: list[Pose] | None = Field(None, max_length=1024, description="explicit start poses (world frame); else drawn from the start-distance range")
+    observe: ObserveSpec = Field(default_factory=ObserveSpec)
+
+    @model_validator(mode="after")
+    def _starts_match(self) -> "ResetRequest":
+        if self.starts is not None and len(self.starts) != self.count:
+            raise ValueError(f"starts has {len(self.starts)} poses but count is {self.count}")
+        return self
+
+
+class EpisodeState(Value):
+    episode: EpisodeId
+    step: int = Field(description="steps taken so far")
+    pose: Pose
+    safe: list[bool] = Field(min_length=NUM_ACTIONS, max_length=NUM_ACTIONS, description="safe mask over the 13 actions, robot frame")
+    collided: bool = Field(description="the last move stopped at contact")
+    done: bool
+    success: bool = Field(description="within goal_radius_m of the goal")
+    path_length_m: float = Field(description="distance travelled so far, metres")
+    collisions: int = Field(description="collisions so far")
+
+
+class Observations(Message):
+    """Episode states and, batched in the same order, their images."""
+
+    workspace: str
+    states: list[EpisodeState]
+    fpv: Image | None = Field(None, description="raw: uint8 (N, S, S, 3); png: only when N == 1")
+    local_map: Image | None = Field(None, description="raw: uint8 (N, S, S, 3); png: only when N == 1")
+
+
+class StepRequest(Message):
+    """Apply one action to each of several running episodes."""
+
+    episodes: list[EpisodeId] = Field(min_length=1, max_length=1024)
+    actions: list[ActionIndex] = Field(min_length=1, max_length=1024, description="robot frame, 0..12")
+    observe: ObserveSpec = Field(default_factory=ObserveSpec)
+
+    @model_validator(mode="after")
+    def _lengths_match(self) -> "StepRequest":
+        if len(self.episodes) != len(self.actions):
+            raise ValueError(f"{len(self.episodes)} episodes but {len(self.actions)} actions")
+        return self
+
+
+class RenderRequest(Message):
+    """Render many poses at once (for data sets). No episode is touched."""
+
+    poses: NDArray = Field(description="float64 (N, 3): x m, y m, psi deg, world frame; N <= 4096")
+    observe: ObserveSpec = Field(default_factory=ObserveSpec)
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seeds the noise when observe.noise")
+
+    @model_validator(mode="after")
+    def _poses_shape(self) -> "RenderRequest":
+        shape = self.poses.shape
+        if self.poses.dtype not in ("float64", "float32") or len(shape) != 2 or shape[1] != 3 or not 1 <= shape[0] <= 4096:
+            raise ValueError(f"poses must be float64 (N, 3) with 1 <= N <= 4096, got {self.poses.dtype} {shape}")
+        return self
+
+
+class RenderReply(Message):
+    fpv: Image | None = None
+    local_map: Image | None = None
+    safe: NDArray = Field(description="bool (N, 13): safe mask at each pose, robot frame")
+
+
+class PoseUpdate(Message):
+    """Published on every step of every episode, for monitoring."""
+
+    workspace: str
+    episode: str
+    step: int
+    pose: Pose
+    done: bool
+    success: bool

@@ -1,0 +1,105 @@
+"""Occupancy grids and workspaces: the conventions every service shares.
+
+Frames and axes
+---------------
+- World frame: metres, x to the right, y up; headings ``psi`` in degrees, counter-clockwise
+  from +x (0 = facing +x, 90 = facing +y).
+- Grid: a numpy array indexed ``[row, col]`` with ``row = iy`` (y index, row 0 is the lowest y)
+  and ``col = ix``. Cell ``(iy, ix)`` covers x in ``[ox + ix*res, ox + (ix+1)*res)`` and y in
+  ``[oy + iy*res, oy + (iy+1)*res)``; its centre is at ``+0.5*res``. ``res`` is 0.1 m for
+  every workspace (maps are resampled on load).
+- Pictures of a grid are drawn with row 0 at the bottom (``np.flipud`` before writing a PNG),
+  so that north is up.
+- Colours are RGB ``uint8`` everywhere (OpenCV wants BGR: convert only when writing files).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FREE = 0
+OCCUPIED = 1
+UNKNOWN = 2
+
+RESOLUTION_M = 0.1
+"""Cell size of every workspace grid, metres."""
+
+ROBOT_RADIUS_M = 0.18
+"""Radius of the robot's disk, metres (DESIGN section 1)."""
+
+
+@dataclass
+class Workspace:
+    """A navigation workspace: the grid, its colours, and its fixed goal.
+
+    ``occupancy`` is uint8 (H, W) with FREE / OCCUPIED / UNKNOWN. Unknown counts as an
+    obstacle for motion and is drawn black. ``region`` gives each cell a room id (int16,
+    -1 where none): free cells take their room, wall cells the room they were painted from.
+    ``floor_rgb[r]`` and ``ceiling_rgb[r]`` are the colours of room r; ``wall_rgb`` gives
+    every occupied cell its own colour (uint8 (H, W, 3)), which is how paint, panels,
+    doors and posters vary along a wall. Neither colour nor texture encodes the place-class
+    grid or the goal.
+    """
+
+    name: str
+    occupancy: np.ndarray
+    region: np.ndarray
+    floor_rgb: np.ndarray
+    ceiling_rgb: np.ndarray
+    wall_rgb: np.ndarray
+    goal: tuple[float, float]
+    """Goal point, world frame, metres."""
+    start_distance: tuple[float, float] = (1.0, 8.0)
+    """Range of geodesic distances (metres) from which episode starts are drawn."""
+    origin: tuple[float, float] = (0.0, 0.0)
+    """World coordinates (metres) of the outer corner of cell (0, 0)."""
+    resolution: float = RESOLUTION_M
+    kind: str = "builtin"
+    """``builtin`` (procedural) or ``map`` (loaded from a ROS map)."""
+    source: str = ""
+    """Where it came from: generator name and seed, or the map file and crop."""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupancy.shape  # type: ignore[return-value]
+
+    @property
+    def free(self) -> np.ndarray:
+        """bool (H, W): True where the cell is free floor."""
+        return self.occupancy == FREE
+
+    def free_bbox(self) -> tuple[float, float, float, float]:
+        """Bounding box of free space, world frame: (x_min, y_min, x_max, y_max) in metres."""
+        iy, ix = np.nonzero(self.free)
+        ox, oy = self.origin
+        r = self.resolution
+        return (ox + ix.min() * r, oy + iy.min() * r, ox + (ix.max() + 1) * r, oy + (iy.max() + 1) * r)
+
+
+def world_to_cell(ws: Workspace, x, y):
+    """World metres -> integer (row, col) arrays (may fall outside the grid)."""
+    ox, oy = ws.origin
+    col = np.floor((np.asarray(x, dtype=np.float64) - ox) / ws.resolution).astype(np.int64)
+    row = np.floor((np.asarray(y, dtype=np.float64) - oy) / ws.resolution).astype(np.int64)
+    return row, col
+
+
+def cell_to_world(ws: Workspace, row, col):
+    """Integer (row, col) -> world metres (x, y) of the cell centres."""
+    ox, oy = ws.origin
+    x = ox + (np.asarray(col, dtype=np.float64) + 0.5) * ws.resolution
+    y = oy + (np.asarray(row, dtype=np.float64) + 0.5) * ws.resolution
+    return x, y
+
+
+def occupancy_at(ws: Workspace, x, y) -> np.ndarray:
+    """Occupancy value at world points; outside the grid reads UNKNOWN."""
+    row, col = world_to_cell(ws, x, y)
+    h, w = ws.shape
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    out = np.full(np.shape(row), UNKNOWN, dtype=np.uint8)
+    out[inside] = ws.occupancy[row[inside], col[inside]]
+    return out

@@ -1,0 +1,109 @@
+"""`make up` / `make down`: the mesh as background processes with logs and pid files.
+
+Processes are started in their own process sessions (so that a terminal's Ctrl-C does not
+reach them), logs go to ``run/logs/<name>.log``, pids to ``run/<name>.pid``. ``up`` returns
+once every service is live on the mesh, or fails within its timeout naming the service and
+its log. ``down`` stops exactly the pids it wrote (SIGTERM, then SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from services.mesh.config import MeshConfig, MeshUnreachable, open_session
+from services.mesh.runtime import NoReply, alive
+
+RUN_DIR = Path("run")
+
+
+def _spawn(name: str, argv: list[str], run_dir: Path) -> int:
+    logs = run_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log = open(logs / f"{name}.log", "ab")
+    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    (run_dir / f"{name}.pid").write_text(f"{proc.pid}\n")
+    return proc.pid
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie of ours still answers kill(0)
+        return os.waitpid(pid, os.WNOHANG) == (0, 0)
+    except ChildProcessError:
+        return True
+
+
+def default_services(workspaces: list[str]) -> list[tuple[str, str, list[str]]]:
+    """(process name, service name on the mesh, lmdpgn arguments)."""
+    return [
+        ("sim", "sim", ["serve", "sim", "--workspace", *workspaces]),
+        ("oracle", "oracle", ["serve", "oracle"]),
+        ("embedding", "embedding", ["serve", "embedding"]),
+    ]
+
+
+def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: Path = RUN_DIR,
+       services: list[tuple[str, str, list[str]]] | None = None) -> list[str]:
+    """Start the router and the services; return the names started. Raise on failure."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    exe = [sys.executable, "-m", "services.cli"]
+    started: list[str] = []
+    deadline = time.monotonic() + timeout
+    plan = [("router", "router", ["router"])] + (services if services is not None else default_services(workspaces))
+    session = None
+    try:
+        for name, svc, args in plan:
+            pid_file = run_dir / f"{name}.pid"
+            if not (pid_file.exists() and _running(int(pid_file.read_text()))):
+                _spawn(name, exe + args, run_dir)
+                started.append(name)
+            while session is None:  # the router must accept connections before anything else starts
+                try:
+                    session = open_session(cfg)
+                except MeshUnreachable:
+                    _check_alive_or_raise(name, run_dir, deadline, timeout)
+                    time.sleep(0.05)
+            while svc not in {s for s, _ in alive(session, cfg.prefix, timeout=1.0)}:
+                _check_alive_or_raise(name, run_dir, deadline, timeout)
+                time.sleep(0.05)
+    finally:
+        if session is not None:
+            session.close()
+    return started
+
+
+def _check_alive_or_raise(name: str, run_dir: Path, deadline: float, timeout: float) -> None:
+    pid = int((run_dir / f"{name}.pid").read_text())
+    log_path = run_dir / "logs" / f"{name}.log"
+    if not _running(pid):
+        tail = log_path.read_text(errors="replace").splitlines()[-15:]
+        raise NoReply(f"{name} exited during start; see {log_path}:\n" + "\n".join(tail))
+    if time.monotonic() > deadline:
+        raise NoReply(f"{name} is not live after {timeout:g} s; see {log_path}")
+
+
+def down(run_dir: Path = RUN_DIR, grace_s: float = 10.0) -> list[str]:
+    """Stop every process whose pid file is in ``run_dir``; return their names."""
+    stopped = []
+    for pid_file in sorted(run_dir.glob("*.pid"), key=lambda p: p.stem == "router"):  # router last
+        pid = int(pid_file.read_text())
+        if _running(pid):
+            os.kill(pid, signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            while _running(pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if _running(pid):
+                os.kill(pid, signal.SIGKILL)
+            stopped.append(pid_file.stem)
+        pid_file.unlink()
+    return stopped

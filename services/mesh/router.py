@@ -1,0 +1,18 @@
+"""The embedded Zenoh router: a zenoh-python session in router mode (no separate binary)."""
+
+from __future__ import annotations
+
+import logging
+
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import Service, wait_for_signal
+
+log = logging.getLogger("lmdpgn.router")
+
+
+def main(cfg: MeshConfig) -> int:
+    session = open_session(cfg, mode="router")
+    log.info("router listening on %s", cfg.listen or "tcp/127.0.0.1:7447")
+    with Service(session, "router", prefix=cfg.prefix):
+        wait_for_signal()
+    return 0

@@ -1,0 +1,274 @@
+"""serve / call / liveliness / shutdown: the runtime every service uses. No domain logic.
+
+- ``Service`` holds what must live while a service runs: its session, liveliness token,
+  queryables, worker threads and counters. Each endpoint gets its own worker thread fed by a
+  Zenoh FIFO channel, so that pure-Python work behind one endpoint does not stall the others
+  inside Zenoh's callback thread.
+- Every query is answered exactly once: a reply, or an ``ErrorReply`` through ``reply_err``.
+  The query is then dropped at once (``query.drop()``): a query object kept alive delays the
+  final reply and makes the caller wait out its whole timeout.
+- ``call`` returns the reply model or raises ``RemoteError`` (the service answered an
+  ErrorReply) or ``NoReply`` (nothing answered in time).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from protocol import keys
+from protocol.codec import DecodeError, decode, decode_error, encode
+from protocol.common import ErrorCode, ErrorReply
+from protocol.keys import Endpoint
+from protocol.mesh import HealthReply, HealthRequest
+
+log = logging.getLogger("lmdpgn.mesh")
+
+R = TypeVar("R", bound=BaseModel)
+
+__version__ = "0.1.0"
+
+
+class ServiceError(Exception):
+    """Raised by a handler to answer an ErrorReply with this code, message and field."""
+
+    def __init__(self, code: ErrorCode | str, message: str, field: str | None = None):
+        super().__init__(message)
+        self.code = ErrorCode(code)
+        self.message = message
+        self.field = field
+
+
+class RemoteError(RuntimeError):
+    """The service answered with an ErrorReply."""
+
+    def __init__(self, key: str, error: ErrorReply):
+        where = f" (field {error.field})" if error.field else ""
+        super().__init__(f"{key}: {error.code.value}{where}: {error.message}")
+        self.key = key
+        self.error = error
+        self.code = error.code
+        self.field = error.field
+
+
+class NoReply(TimeoutError):
+    """Nothing answered a query in time."""
+
+
+def instance_id() -> str:
+    """A per-process instance name usable inside a key: host and pid."""
+    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def _service_of(key: str, prefix: str | None = None) -> str:
+    rest = str(key)[len(keys.prefix(prefix)) + 1 :]
+    return rest.split("/", 1)[0] or "?"
+
+
+_SERVE_HINT = {"sim": "sim --workspace NAME", "oracle": "oracle", "embed": "embedding", "teacher": "teacher",
+               "kd": "distill", "student": "student", "eval": "evaluate"}
+
+
+def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type[R], timeout: float = 10.0) -> R:
+    """Send ``request`` to ``key`` and return the first reply, decoded as ``reply_model``."""
+    replies = session.get(key, payload=encode(request), timeout=timeout)
+    for reply in replies:
+        if reply.ok is not None:
+            try:
+                return decode(reply.ok.payload.to_bytes(), reply_model)
+            except DecodeError as exc:
+                raise RemoteError(key, ErrorReply(code=ErrorCode.internal, message=f"reply does not decode: {exc.message}", field=exc.field)) from None
+        raise RemoteError(key, decode_error(reply.err.payload.to_bytes()))
+    svc = _service_of(key)
+    hint = _SERVE_HINT.get(svc, svc)
+    raise NoReply(f"no service answered on {key} within {timeout:g} s; is `lmdpgn serve {hint}` running?")
+
+
+class Service:
+    """One running service instance on the mesh."""
+
+    def __init__(self, session: zenoh.Session, service: str, instance: str | None = None,
+                 prefix: str | None = None, channel_size: int = 1024):
+        self.session = session
+        self.service = keys.check_param("service", service)
+        self.instance = keys.check_param("instance", instance or instance_id())
+        self.prefix = keys.prefix(prefix)
+        self.started = time.monotonic()
+        self.workspaces: list[str] = []
+        self.requests = 0
+        self.errors = 0
+        self._lock = threading.Lock()
+        self._channel_size = channel_size
+        self._queryables: list[zenoh.Queryable] = []
+        self._threads: list[threading.Thread] = []
+        self._publishers: list[zenoh.Publisher] = []
+        self._endpoints: list[str] = []
+        self._closed = False
+        self.serve(keys.HEALTH, self._health, key_expr=keys.HEALTH.key(self.prefix, service=self.service, instance=self.instance))
+        self._token = session.liveliness().declare_token(keys.ALIVE.key(self.prefix, service=self.service, instance=self.instance))
+        log.info("%s/%s up", self.service, self.instance)
+
+    # -- serving -------------------------------------------------------------------------
+    def serve(self, endpoint: Endpoint, handler: Callable[..., BaseModel], key_expr: str | None = None, **fixed: str) -> str:
+        """Answer ``endpoint`` queries with ``handler(request, **key_params)``.
+
+        ``key_expr`` defaults to the endpoint's pattern with ``fixed`` parameters filled in and
+        ``*`` for the rest; the handler receives every parameter parsed from the query's key.
+        """
+        if endpoint.kind != "query" or endpoint.request is None:
+            raise ValueError(f"{endpoint.template} is not a query endpoint")
+        ke = key_expr or endpoint.pattern(self.prefix, **fixed)
+        queryable = self.session.declare_queryable(ke, zenoh.handlers.FifoChannel(self._channel_size), complete=True)
+        worker = threading.Thread(target=self._work, args=(queryable, endpoint, handler), name=f"serve:{ke}", daemon=True)
+        self._queryables.append(queryable)
+        self._threads.append(worker)
+        self._endpoints.append(ke)
+        worker.start()
+        return ke
+
+    def _work(self, queryable: zenoh.Queryable, endpoint: Endpoint, handler: Callable[..., BaseModel]) -> None:
+        # Iterate rather than call queryable.recv(): a blocked recv() holds a borrow on the
+        # queryable and makes undeclare() fail ("Already borrowed"); the iteration ends when
+        # the queryable is undeclared.
+        for query in queryable:
+            try:
+                self._answer(query, endpoint, handler)
+            finally:
+                query.drop()
+
+    def _answer(self, query: zenoh.Query, endpoint: Endpoint, handler: Callable[..., BaseModel]) -> None:
+        key = str(query.key_expr)
+        error: ErrorReply | None = None
+        payload = b""
+        try:
+            params = endpoint.parse(key, self.prefix)
+            request = decode(query.payload.to_bytes() if query.payload is not None else b"", endpoint.request)
+            reply = handler(request, **params)
+            if endpoint.reply is not None and not isinstance(reply, endpoint.reply):
+                raise TypeError(f"handler returned {type(reply).__name__}, expected {endpoint.reply.__name__}")
+            payload = encode(reply)
+        except DecodeError as exc:
+            error = exc.to_reply()
+        except ServiceError as exc:
+            error = ErrorReply(code=exc.code, message=exc.message, field=exc.field)
+        except Exception as exc:  # a handler bug must not kill the service: log it, answer internal
+            log.exception("handler for %s failed", key)
+            error = ErrorReply(code=ErrorCode.internal, message=f"{type(exc).__name__}: {exc}")
+        with self._lock:
+            self.requests += 1
+            if error is not None:
+                self.errors += 1
+        try:
+            if error is None:
+                query.reply(query.key_expr, payload)
+            else:
+                log.info("%s: %s %s %s", key, error.code.value, error.field or "", error.message)
+                query.reply_err(encode(error))
+        except Exception:
+            log.exception("could not send the reply on %s", key)
+
+    def _health(self, _request: HealthRequest, **_params: str) -> HealthReply:
+        with self._lock:
+            requests, errors = self.requests, self.errors
+        return HealthReply(service=self.service, instance=self.instance, version=__version__,
+                           uptime_s=time.monotonic() - self.started, workspaces=list(self.workspaces),
+                           requests=requests, errors=errors, endpoints=list(self._endpoints))
+
+    def publisher(self, key_expr: str) -> zenoh.Publisher:
+        pub = self.session.declare_publisher(key_expr)
+        self._publishers.append(pub)
+        return pub
+
+    # -- lifetime ------------------------------------------------------------------------
+    def close(self) -> None:
+        """Undeclare everything and close the session (a session left open with Python
+        callbacks declared hangs the process at exit)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._token.undeclare()
+        except Exception:
+            log.debug("token already gone", exc_info=True)
+        for q in self._queryables:
+            try:
+                q.undeclare()
+            except Exception:
+                log.debug("queryable already gone", exc_info=True)
+        for p in self._publishers:
+            try:
+                p.undeclare()
+            except Exception:
+                log.debug("publisher already gone", exc_info=True)
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self.session.close()
+        log.info("%s/%s down", self.service, self.instance)
+
+    def __enter__(self) -> "Service":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def wait_for_signal(stop: threading.Event | None = None) -> None:
+    """Block until SIGINT or SIGTERM (or ``stop`` is set). Call from the main thread."""
+    stop = stop or threading.Event()
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def alive(session: zenoh.Session, prefix: str | None = None, service: str | None = None,
+          timeout: float = 2.0) -> list[tuple[str, str]]:
+    """Live (service, instance) pairs, from liveliness tokens."""
+    out = []
+    for reply in session.liveliness().get(keys.alive_pattern(prefix, service), timeout=timeout):
+        if reply.ok is not None:
+            p = keys.ALIVE.parse(str(reply.ok.key_expr), prefix)
+            out.append((p["service"], p["instance"]))
+    return sorted(set(out))
+
+
+def wait_for(session: zenoh.Session, services: Iterable[str], timeout: float = 30.0,
+             prefix: str | None = None, poll_s: float = 0.05) -> None:
+    """Return once every named service has at least one live instance; else raise NoReply."""
+    wanted = set(services)
+    deadline = time.monotonic() + timeout
+    while True:
+        live = {s for s, _ in alive(session, prefix, timeout=min(1.0, max(0.1, deadline - time.monotonic())))}
+        if wanted <= live:
+            return
+        if time.monotonic() >= deadline:
+            raise NoReply(f"not live after {timeout:g} s: {', '.join(sorted(wanted - live))}")
+        time.sleep(poll_s)
+
+
+def health_of(session: zenoh.Session, prefix: str | None = None, timeout: float = 2.0) -> list[HealthReply | tuple[str, str, str]]:
+    """Health of every live instance; an instance whose health does not answer gives
+    ``(service, instance, reason)`` instead (liveliness is not health)."""
+    out: list[HealthReply | tuple[str, str, str]] = []
+    for service, instance in alive(session, prefix, timeout=timeout):
+        try:
+            out.append(call(session, keys.HEALTH.key(prefix, service=service, instance=instance), HealthRequest(), HealthReply, timeout=timeout))
+        except (NoReply, RemoteError) as exc:
+            out.append((service, instance, str(exc)))
+    return out
