@@ -98,6 +98,69 @@ def _cmd_down(a):
     return 0
 
 
+def _cmd_sim(a):
+    from services.sim.workspaces import list_workspaces, load_workspace
+
+    if a.sim_cmd == "list":
+        for name, kind in list_workspaces():
+            print(f"{name}\t{kind}")
+        return 0
+    from services.sim import show
+
+    ws = load_workspace(a.workspace)
+    pose = [float(v) for v in a.pose.split(",")] if a.pose else show.default_pose(ws, a.seed)
+    if len(pose) != 3:
+        raise SystemExit("--pose takes x,y,psi (metres, metres, degrees)")
+    show.write_png(a.out, show.show(ws, pose))
+    print(f"wrote {a.out}")
+    return 0
+
+
+def _cmd_eval(a):
+    from tqdm import tqdm
+
+    from services.evaluate.episodes import OraclePlanner, RandomPlanner, evaluate
+    from services.mesh.config import open_session
+
+    cfg = _cfg(a)
+    session = open_session(cfg)
+    try:
+        planner = RandomPlanner(seed=a.seed) if a.planner == "random" else OraclePlanner(session, a.workspace, cfg.prefix)
+        with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
+            summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, cfg.prefix, progress=bar.update)
+    finally:
+        session.close()
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        lo, hi = summary["success_ci95"]
+        print(f"{summary['workspace']:<14} {summary['planner']:<8} success {100 * summary['success_rate']:5.1f}% "
+              f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {summary['spl']:.3f}  final {summary['mean_final_distance_m']:.2f} m  "
+              f"collisions/ep {summary['collisions_per_episode']:.2f}  ({summary['episodes']} episodes, seed {a.seed})")
+    return 0
+
+
+def _cmd_demo(a):
+    """The main job, end to end on the embedded default (grows with later steps)."""
+    from services.mesh import processes
+
+    cfg = _cfg(a)
+    workspaces = a.workspace or DEFAULT_WORKSPACES
+    processes.up(cfg, workspaces, timeout=120.0)
+    print("mesh up; logs in run/logs/", flush=True)
+    try:
+        _cmd_status(argparse.Namespace(**{**vars(a), "json": False, "timeout": 2.0}))
+        for ws in workspaces:
+            for planner in ("oracle", "random"):
+                _cmd_eval(argparse.Namespace(**{**vars(a), "workspace": ws, "planner": planner, "json": False,
+                                                "step_limit": 50}))
+    finally:
+        if not a.keep:
+            processes.down()
+            print("mesh down")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lmdpgn", description=__doc__)
     p.add_argument("-v", "--verbose", action="store_true")
@@ -129,6 +192,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=30.0)
     _mesh_args(s)
     s.set_defaults(fn=_cmd_up)
+
+    s = sub.add_parser("sim", help="simulator tools")
+    simsub = s.add_subparsers(dest="sim_cmd", required=True)
+    simsub.add_parser("list", help="built-in and shipped workspaces: name TAB builtin|map")
+    t = simsub.add_parser("show", help="a picture: map, first-person view and local map side by side")
+    t.add_argument("--workspace", required=True)
+    t.add_argument("--pose", help="x,y,psi in metres, metres, degrees (default: a random start)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True)
+    s.set_defaults(fn=_cmd_sim)
+
+    s = sub.add_parser("eval", help="score a planner through the mesh (50 steps, success within 0.25 m)")
+    s.add_argument("--planner", choices=["oracle", "random"], required=True)
+    s.add_argument("--workspace", required=True)
+    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--step-limit", type=int, default=50)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_eval)
+
+    s = sub.add_parser("demo", help="the main job end to end on the embedded mesh")
+    s.add_argument("--workspace", nargs="+")
+    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--keep", action="store_true", help="leave the mesh running")
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_demo)
 
     s = sub.add_parser("down", help="stop what `up` started")
     s.set_defaults(fn=_cmd_down)

@@ -73,8 +73,7 @@ def zenoh_config(cfg: MeshConfig, mode: str = "client") -> zenoh.Config:
         connect = cfg.connect or ([] if cfg.config_file else [DEFAULT_ENDPOINT])
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
-        if cfg.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+        # a client never listens: LMDPGN_LISTEN is the router's, even when both are exported
     return conf
 
 

@@ -59,7 +59,13 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
     exe = [sys.executable, "-m", "services.cli"]
     started: list[str] = []
     deadline = time.monotonic() + timeout
-    plan = [("router", "router", ["router"])] + (services if services is not None else default_services(workspaces))
+    mesh_args = (["--connect", ",".join(cfg.connect)] if cfg.connect else []) + (["--prefix", cfg.prefix] if cfg.prefix else []) \
+        + (["--zenoh-config", cfg.config_file] if cfg.config_file else [])
+    router_args = ["router", "--listen", ",".join(cfg.listen or cfg.connect)] if (cfg.listen or cfg.connect) else ["router"]
+    if cfg.prefix:
+        router_args += ["--prefix", cfg.prefix]
+    plan = [("router", "router", router_args)] + [(n, s, a + mesh_args) for n, s, a in
+                                                  (services if services is not None else default_services(workspaces))]
     session = None
     try:
         for name, svc, args in plan:

@@ -1,0 +1,108 @@
+"""Round-trip latency of ``call`` through the runtime beside a raw zenoh-python get/reply.
+
+Both servers live in one child process behind a real router on a free loopback port; the
+client is this process. Payloads (request and reply each) of 100 B, 10 KB and 150 KB. Printed:
+median and p90 round trip in microseconds and the ratio runtime / raw, measured in the same run.
+Target: the runtime adds at most 30% over raw Zenoh at 10 KB.
+
+    .venv/bin/python benchmarks/bench_mesh.py [--n 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import socket
+import statistics
+import time
+
+import numpy as np
+
+SIZES = [100, 10_000, 150_000]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _server(endpoint: str, ready, stop) -> None:
+    from protocol import keys
+    from protocol.common import NDArray
+    from protocol.embedding import LmdEmbedReply
+    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.runtime import Service
+
+    router = open_session(MeshConfig(listen=[endpoint]), mode="router")
+    cfg = MeshConfig(connect=[endpoint], prefix="bench")
+    raw_session = open_session(cfg)
+    replies = {n: b"r" * n for n in SIZES}
+    raw_q = raw_session.declare_queryable("bench/raw/*", lambda q: q.reply(q.key_expr, replies[int(str(q.key_expr).rsplit("/", 1)[1])]), complete=True)
+    svc = Service(open_session(cfg), "bench", instance="server", prefix="bench")
+    arrays = {n: NDArray.of(np.zeros(max(1, (n - 60) // 4), dtype=np.float32)) for n in SIZES}
+
+    def handler(req, workspace):
+        return LmdEmbedReply(phi_deg=[0.0], rre=arrays[int(workspace[1:])], top1=[0], k=1)
+
+    svc.serve(keys.EMBED_LMD, handler)
+    ready.set()
+    stop.wait(600)
+    svc.close()
+    raw_q.undeclare()
+    raw_session.close()
+    router.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and path")
+    n = ap.parse_args().n
+    from protocol import keys
+    from protocol.common import Image, NDArray
+    from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
+    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.runtime import call
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_server, args=(endpoint, ready, stop), daemon=True)
+    proc.start()
+    if not ready.wait(60):
+        raise SystemExit("bench server did not start")
+    session = open_session(MeshConfig(connect=[endpoint], prefix="bench"))
+    print(f"{'payload':>8} {'raw_us':>8} {'call_us':>8} {'raw_p90':>8} {'call_p90':>9} {'ratio':>6}")
+    ratios = {}
+    for size in SIZES:
+        side = max(1, int(np.sqrt(max(1, size - 80) / 3)))
+        req = LmdEmbedRequest(maps=Image(format="raw", array=NDArray.of(np.zeros((1, side, side, 3), dtype=np.uint8))))
+        raw_payload = b"q" * size
+        raw_key = f"bench/raw/{size}"
+        key = keys.EMBED_LMD.key("bench", workspace=f"s{size}")
+        for _ in range(200):  # warm both paths
+            list(session.get(raw_key, payload=raw_payload, timeout=5.0))
+            call(session, key, req, LmdEmbedReply, timeout=5.0)
+        raw_t, call_t = [], []
+        for _ in range(n):  # interleave so that machine noise hits both alike
+            t0 = time.perf_counter()
+            for r in session.get(raw_key, payload=raw_payload, timeout=5.0):
+                r.ok.payload.to_bytes()
+            t1 = time.perf_counter()
+            call(session, key, req, LmdEmbedReply, timeout=5.0)
+            t2 = time.perf_counter()
+            raw_t.append(t1 - t0)
+            call_t.append(t2 - t1)
+        med_raw, med_call = statistics.median(raw_t) * 1e6, statistics.median(call_t) * 1e6
+        p90 = lambda xs: float(np.percentile(xs, 90)) * 1e6  # noqa: E731
+        ratios[size] = med_call / med_raw
+        print(f"{size:>8} {med_raw:>8.0f} {med_call:>8.0f} {p90(raw_t):>8.0f} {p90(call_t):>9.0f} {ratios[size]:>6.2f}")
+    verdict = "meets" if ratios[10_000] <= 1.30 else "MISSES"
+    print(f"runtime overhead at 10 KB: {100 * (ratios[10_000] - 1):+.0f}% ({verdict} the <= +30% target)")
+    session.close()
+    stop.set()
+    proc.join(10)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""Run test episodes of any planner through the mesh and score them (DESIGN section 8).
+
+A planner is anything with ``act(states, observations) -> list[int]`` (a ``Planner``): the
+random planner, the oracle, and later the teacher, the student and any foreign student are
+scored by the same ``evaluate`` function, on the same seeded starts. Episodes run in one batch
+of ``episodes`` resets (ids ``{seed}-{k}``), 50 steps, success within 0.25 m of the goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from protocol import keys
+from protocol.common import Pose
+from protocol.oracle import BestActionReply, BestActionRequest, DistanceReply, DistanceRequest
+from protocol.sim import EpisodeState, Observations, ObserveSpec, ResetRequest, StepRequest
+from services.evaluate.metrics import summarise
+from services.mesh.runtime import call
+
+NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
+
+
+class Planner(Protocol):
+    name: str
+    observe: ObserveSpec
+    """what the planner needs rendered"""
+
+    def act(self, states: list[EpisodeState], obs: Observations, index: list[int]) -> list[int]:
+        """Actions (robot frame, 0..12) for ``states``, which are ``obs.states[index]``."""
+        ...
+
+
+@dataclass
+class RandomPlanner:
+    """Uniform over the safe actions (theta_o included when safe)."""
+
+    seed: int = 0
+    name: str = "random"
+    observe: ObserveSpec = field(default_factory=lambda: NO_IMAGES)
+
+    def __post_init__(self):
+        self.rng = np.random.default_rng([self.seed, 17])
+
+    def act(self, states, obs, index):
+        out = []
+        for s in states:
+            safe = np.flatnonzero(s.safe)
+            out.append(int(self.rng.choice(safe)) if safe.size else 0)
+        return out
+
+
+@dataclass
+class OraclePlanner:
+    """The oracle's best action, asked over the mesh (the upper bound of every table)."""
+
+    session: object
+    workspace: str
+    prefix: str | None = None
+    name: str = "oracle"
+    observe: ObserveSpec = field(default_factory=lambda: NO_IMAGES)
+
+    def act(self, states, obs, index):
+        req = BestActionRequest(poses=[s.pose for s in states])
+        reply = call(self.session, keys.ORACLE_BEST_ACTION.key(self.prefix, workspace=self.workspace), req, BestActionReply, timeout=30.0)
+        return reply.actions
+
+
+def _subset(obs: Observations, index: list[int]) -> Observations:
+    """The observations of ``index`` only (images sliced alike)."""
+    def cut(img):
+        if img is None or img.format != "raw":
+            return img
+        from protocol.common import Image, NDArray
+
+        return Image(format="raw", array=NDArray.of(img.array.to_numpy()[index]))
+    if len(index) == len(obs.states):
+        return obs
+    return Observations(workspace=obs.workspace, states=[obs.states[i] for i in index], fpv=cut(obs.fpv), local_map=cut(obs.local_map))
+
+
+def distances(session, workspace: str, poses: list[Pose], prefix: str | None = None) -> list[float | None]:
+    return call(session, keys.ORACLE_DISTANCE.key(prefix, workspace=workspace), DistanceRequest(poses=poses), DistanceReply, timeout=30.0).distances_m
+
+
+def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
+                 prefix: str | None = None, progress=None) -> list[dict]:
+    """Run ``episodes`` test episodes; return one record per episode (see metrics.py)."""
+    obs = call(session, keys.SIM_RESET.key(prefix, workspace=workspace),
+               ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe), Observations, timeout=60.0)
+    starts = [s.pose for s in obs.states]
+    shortest = distances(session, workspace, starts, prefix)
+    final: dict[str, EpisodeState] = {}
+    trajectories = {s.episode: [s.pose] for s in obs.states}
+    for _ in range(step_limit):
+        live = [i for i, s in enumerate(obs.states) if not s.done]
+        for i, s in enumerate(obs.states):
+            if s.done:
+                final[s.episode] = s
+        if not live:
+            break
+        sub = _subset(obs, live)
+        actions = planner.act(sub.states, sub, live)
+        obs = call(session, keys.SIM_STEP.key(prefix, workspace=workspace),
+                   StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe), Observations, timeout=60.0)
+        for s in obs.states:
+            trajectories[s.episode].append(s.pose)
+        if progress is not None:
+            progress(1)
+    for s in obs.states:
+        final[s.episode] = s
+    ordered = [final[e] for e in trajectories]
+    end_d = distances(session, workspace, [s.pose for s in ordered], prefix)
+    records = []
+    for s, l_m, d_m in zip(ordered, shortest, end_d):
+        records.append({
+            "id": s.episode, "success": s.success, "shortest_path_m": float(l_m if l_m is not None else np.inf),
+            "path_length_m": s.path_length_m, "final_distance_m": float(d_m if d_m is not None else np.inf),
+            "collisions": s.collisions, "steps": s.step,
+            "trajectory": [(p.x, p.y, p.psi) for p in trajectories[s.episode]],
+        })
+    return records
+
+
+def evaluate(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
+             prefix: str | None = None, progress=None) -> tuple[dict, list[dict]]:
+    """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records."""
+    records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress)
+    summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit}
+    return summary, records

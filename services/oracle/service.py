@@ -1,0 +1,106 @@
+"""The oracle on the mesh (training and evaluation only): distances, rewards, best actions.
+
+It serves every workspace: on the first request for a workspace it asks the simulator for the
+grid and goal (``sim/{ws}/info``) and computes the Dijkstra field once. Wiring only: the logic
+is services/core/geodesic.py and services/oracle/planner.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+
+from protocol import keys
+from protocol.oracle import (BestActionReply, BestActionRequest, DistanceReply, DistanceRequest, RewardReply,
+                             RewardRequest)
+from protocol.sim import InfoReply, InfoRequest
+from services.core import geodesic
+from services.core.grid import Workspace
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, call, wait_for_signal
+from services.oracle import planner
+
+log = logging.getLogger("lmdpgn.oracle")
+
+
+def workspace_from_info(info: InfoReply) -> Workspace:
+    """A geometry-only Workspace (no colours) from the simulator's facts."""
+    occ = np.array(info.grid.to_numpy())
+    blank = np.zeros((1, 3), dtype=np.uint8)
+    return Workspace(name=info.workspace, occupancy=occ, region=np.zeros(occ.shape, dtype=np.int16), floor_rgb=blank,
+                     ceiling_rgb=blank, wall_rgb=np.zeros(occ.shape + (3,), dtype=np.uint8), goal=tuple(info.goal),
+                     start_distance=tuple(info.start_distance_m), origin=tuple(info.origin), resolution=info.resolution_m,
+                     kind=info.kind, source=info.source)
+
+
+def _poses(items) -> np.ndarray:
+    p = np.array([[q.x, q.y, q.psi] for q in items], dtype=np.float64)
+    if not np.isfinite(p).all():
+        raise ServiceError("bad_request", "poses must be finite numbers", "poses")
+    return p
+
+
+def _opt(d: np.ndarray) -> list[float | None]:
+    return [float(v) if np.isfinite(v) else None for v in d]
+
+
+class Oracle:
+    def __init__(self, session, prefix: str | None, cache_dir: str | None = "data/geodesic"):
+        self.session = session
+        self.prefix = prefix
+        self.cache_dir = cache_dir
+        self.known: dict[str, tuple[Workspace, np.ndarray]] = {}
+        self.lock = threading.Lock()
+        self.on_new_workspace = lambda name: None
+
+    def _get(self, workspace: str) -> tuple[Workspace, np.ndarray]:
+        with self.lock:
+            hit = self.known.get(workspace)
+            if hit is not None:
+                return hit
+            try:
+                info = call(self.session, keys.SIM_INFO.key(self.prefix, workspace=workspace), InfoRequest(), InfoReply, timeout=10.0)
+            except NoReply:
+                raise ServiceError("not_ready", f"the oracle needs the simulator for {workspace!r}, and none answered; start `lmdpgn serve sim --workspace {workspace}`") from None
+            except RemoteError as exc:
+                raise ServiceError("not_found", f"simulator: {exc.error.message}") from None
+            ws = workspace_from_info(info)
+            field = geodesic.distance_field(ws, cache_dir=self.cache_dir)
+            self.known[workspace] = (ws, field)
+            self.on_new_workspace(workspace)
+            log.info("oracle ready for %s", workspace)
+            return ws, field
+
+    def distance(self, req: DistanceRequest, workspace: str) -> DistanceReply:
+        ws, field = self._get(workspace)
+        return DistanceReply(distances_m=_opt(planner.distances(ws, field, _poses(req.poses))))
+
+    def reward(self, req: RewardRequest, workspace: str) -> RewardReply:
+        ws, field = self._get(workspace)
+        before = _poses([t.before for t in req.transitions])
+        after = _poses([t.after for t in req.transitions])
+        r = planner.reward(ws, field, before, after)
+        return RewardReply(rewards_m=[float(v) if np.isfinite(v) else 0.0 for v in r],
+                           distances_m=_opt(planner.distances(ws, field, after)))
+
+    def best_action(self, req: BestActionRequest, workspace: str) -> BestActionReply:
+        ws, field = self._get(workspace)
+        p = _poses(req.poses)
+        # seeded by the poses, so the same question gets the same answer
+        rng = np.random.default_rng(np.frombuffer(np.round(p, 6).tobytes(), dtype=np.uint32))
+        acts = planner.best_actions(ws, field, p, rng)
+        return BestActionReply(actions=[int(a) for a in acts], distances_m=_opt(planner.distances(ws, field, p)))
+
+
+def main(cfg: MeshConfig) -> int:
+    session = open_session(cfg)
+    oracle = Oracle(session, cfg.prefix)
+    with Service(session, "oracle", prefix=cfg.prefix) as svc:
+        oracle.on_new_workspace = lambda name: svc.workspaces.append(name)
+        svc.serve(keys.ORACLE_DISTANCE, oracle.distance)
+        svc.serve(keys.ORACLE_REWARD, oracle.reward)
+        svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action)
+        wait_for_signal()
+    return 0

@@ -1,0 +1,200 @@
+"""The simulator on the mesh: ``info``, ``reset``, ``step``, ``render`` per workspace, poses
+published for monitoring. Wiring only: the logic is in episodes.py, render.py, localmap.py and
+services/core."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol import keys
+from protocol.actions import STEP_M
+from protocol.codec import encode
+from protocol.common import Image, NDArray, Pose
+from protocol.sim import (EpisodeState, InfoReply, InfoRequest, Observations, ObserveSpec, PoseUpdate,
+                          RenderReply, RenderRequest, ResetRequest, StepRequest)
+from services.core import geodesic, motion
+from services.core.grid import ROBOT_RADIUS_M, Workspace
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import Service, ServiceError, wait_for_signal
+from services.sim import episodes, localmap, render
+from services.sim.noise import FpvNoise, LocalMapNoise
+from services.sim.workspaces import load_workspace
+
+log = logging.getLogger("lmdpgn.sim")
+
+EVAL_STEP_LIMIT = 50
+TRAIN_STEP_LIMIT = 4
+LOCAL_MAP_RADIUS_M = 2.5
+
+
+@dataclass
+class Hosted:
+    """One workspace hosted by this process, with its episodes. ``lock`` serialises the
+    handlers of one workspace (episode table and render scratch buffers are not thread-safe)."""
+
+    ws: Workspace
+    field: np.ndarray
+    table: episodes.EpisodeTable
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    publisher: object | None = None
+
+
+def host(ws: Workspace, cache_dir: str | None = "data/geodesic") -> Hosted:
+    dist = geodesic.distance_field(ws, cache_dir=cache_dir)
+    return Hosted(ws=ws, field=dist, table=episodes.EpisodeTable(ws, dist))
+
+
+def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: np.random.Generator) -> Image:
+    """Render one kind of observation for a batch of poses (world frame) as a wire Image."""
+    if kind == "fpv":
+        arr = render.render_fpv(ws, poses, size=spec.fpv_size, noise=FpvNoise() if spec.noise else None, rng=rng)
+    else:
+        arr = localmap.render_local_map(ws, poses, size=spec.local_map_size, noise=LocalMapNoise() if spec.noise else None, rng=rng)
+    if spec.image_format == "png":
+        import cv2
+
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(arr[0], cv2.COLOR_RGB2BGR))
+        return Image(format="png", png=buf.tobytes())
+    return Image(format="raw", array=NDArray.of(arr))
+
+
+def observe(h: Hosted, name: str, eps: list[episodes.Episode], results, spec: ObserveSpec, noise_seed: list[int]) -> Observations:
+    poses = np.stack([e.pose for e in eps])
+    safe = motion.safe_mask(h.ws, poses)
+    if spec.image_format == "png" and len(eps) > 1 and (spec.fpv or spec.local_map):
+        raise ServiceError("bad_request", "image_format png carries one image: ask for one episode, or use raw", "observe.image_format")
+    rng = np.random.default_rng(noise_seed)
+    states = []
+    for j, e in enumerate(eps):
+        collided = bool(results[j].collided) if results is not None else False
+        states.append(EpisodeState(episode=e.id, step=e.steps, pose=Pose(x=float(e.pose[0]), y=float(e.pose[1]), psi=float(e.pose[2])),
+                                   safe=safe[j].tolist(), collided=collided, done=e.done, success=e.success,
+                                   path_length_m=e.path_length_m, collisions=e.collisions))
+    return Observations(
+        workspace=name,
+        states=states,
+        fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
+        local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
+    )
+
+
+def _episode_error(exc: episodes.EpisodeError) -> ServiceError:
+    code = {episodes.EpisodeNotFound: "not_found", episodes.EpisodeFinished: "bad_request"}.get(type(exc), "bad_request")
+    fld = {episodes.EpisodeNotFound: "episodes", episodes.EpisodeFinished: "episodes"}.get(type(exc))
+    return ServiceError(code, str(exc), fld)
+
+
+class Simulator:
+    """Handlers for every hosted workspace."""
+
+    def __init__(self, hosted: dict[str, Hosted]):
+        self.hosted = hosted
+
+    def _get(self, workspace: str) -> Hosted:
+        h = self.hosted.get(workspace)
+        if h is None:
+            raise ServiceError("not_found", f"this simulator hosts {sorted(self.hosted)}, not {workspace!r}")
+        return h
+
+    def info(self, req: InfoRequest, workspace: str) -> InfoReply:
+        ws = self._get(workspace).ws
+        return InfoReply(
+            workspace=workspace, kind=ws.kind, source=ws.source, resolution_m=ws.resolution, origin=ws.origin,
+            grid=NDArray.of(ws.occupancy) if req.include_grid else None, goal=ws.goal,
+            goal_radius_m=motion.SUCCESS_RADIUS_M, start_distance_m=ws.start_distance, free_bbox=ws.free_bbox(),
+            robot_radius_m=ROBOT_RADIUS_M, step_m=STEP_M, eval_step_limit=EVAL_STEP_LIMIT,
+            train_step_limit=TRAIN_STEP_LIMIT, local_map_radius_m=LOCAL_MAP_RADIUS_M,
+        )
+
+    def reset(self, req: ResetRequest, workspace: str) -> Observations:
+        h = self._get(workspace)
+        start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
+        with h.lock:
+            try:
+                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start)
+            except episodes.InvalidRequest as exc:
+                raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
+            except episodes.EpisodeError as exc:
+                raise _episode_error(exc) from None
+            except ValueError as exc:  # an empty start-distance range
+                raise ServiceError("bad_request", str(exc)) from None
+            obs = observe(h, workspace, eps, None, req.observe, [req.seed, 0, 1])
+        self._publish(h, workspace, eps)
+        return obs
+
+    def step(self, req: StepRequest, workspace: str) -> Observations:
+        h = self._get(workspace)
+        with h.lock:
+            try:
+                results = h.table.step(req.episodes, req.actions)
+            except episodes.EpisodeError as exc:
+                raise _episode_error(exc) from None
+            eps = [h.table.get(i) for i in req.episodes]
+            obs = observe(h, workspace, eps, results, req.observe, [eps[0].seed, eps[0].index, eps[0].steps, 2])
+        self._publish(h, workspace, eps)
+        return obs
+
+    def render(self, req: RenderRequest, workspace: str) -> RenderReply:
+        h = self._get(workspace)
+        poses = req.poses.to_numpy().astype(np.float64)
+        if not np.isfinite(poses).all():
+            raise ServiceError("bad_request", "poses must be finite", "poses")
+        spec = req.observe
+        if spec.image_format == "png" and poses.shape[0] > 1:
+            raise ServiceError("bad_request", "image_format png carries one image: use raw for batches", "observe.image_format")
+        rng = np.random.default_rng([req.seed, 3])
+        with h.lock:
+            return RenderReply(
+                fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
+                local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
+                safe=NDArray.of(motion.safe_mask(h.ws, poses)),
+            )
+
+    def _publish(self, h: Hosted, workspace: str, eps: list[episodes.Episode]) -> None:
+        pub = h.publisher
+        if pub is None or not pub.matching_status.matching:  # nobody listens: skip the encoding
+            return
+        for e in eps:
+            msg = PoseUpdate(workspace=workspace, episode=e.id, step=e.steps,
+                             pose=Pose(x=float(e.pose[0]), y=float(e.pose[1]), psi=float(e.pose[2])), done=e.done, success=e.success)
+            pub.session_put(keys.SIM_POSE.key(pub.prefix, workspace=workspace, episode=e.id), encode(msg))
+
+
+class _PosePublisher:
+    """A wildcard publisher only to learn whether anybody listens; puts go to concrete keys."""
+
+    def __init__(self, svc: Service, workspace: str):
+        self._matcher = svc.publisher(keys.SIM_POSE.pattern(svc.prefix, workspace=workspace))
+        self._session = svc.session
+        self.prefix = svc.prefix
+
+    @property
+    def matching_status(self):
+        return self._matcher.matching_status
+
+    def session_put(self, key: str, payload: bytes) -> None:
+        self._session.put(key, payload)
+
+
+def main(cfg: MeshConfig, workspaces: list[str]) -> int:
+    hosted = {}
+    for name in workspaces:
+        ws = load_workspace(name)
+        hosted[ws.name] = host(ws)
+        log.info("hosting %s (%s, %d x %d cells)", ws.name, ws.kind, *ws.shape)
+    sim = Simulator(hosted)
+    session = open_session(cfg)
+    with Service(session, "sim", prefix=cfg.prefix) as svc:
+        svc.workspaces = sorted(hosted)
+        for name, h in hosted.items():
+            h.publisher = _PosePublisher(svc, name)
+            svc.serve(keys.SIM_INFO, sim.info, workspace=name)
+            svc.serve(keys.SIM_RESET, sim.reset, workspace=name)
+            svc.serve(keys.SIM_STEP, sim.step, workspace=name)
+            svc.serve(keys.SIM_RENDER, sim.render, workspace=name)
+        wait_for_signal()
+    return 0
