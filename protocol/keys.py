@@ -8,6 +8,7 @@ defaults to ``lmdpgn`` and is overridden by the ``LMDPGN_PREFIX`` environment va
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import string
@@ -73,13 +74,19 @@ class Endpoint:
 
     def parse(self, key: str, prefix_: str | None = None) -> dict[str, str]:
         """The parameters of a concrete key of this endpoint."""
-        rx = re.escape(f"{prefix(prefix_)}/{self.template}")
-        for p in self.params:
-            rx = rx.replace(re.escape("{" + p + "}"), f"(?P<{p}>[^/]+)")
-        m = re.fullmatch(rx, str(key))
+        m = _key_regex(self.template, prefix(prefix_)).fullmatch(str(key))
         if not m:
             raise ValueError(f"key {key!r} is not of the form {self.template}")
         return m.groupdict()
+
+
+@functools.lru_cache(maxsize=256)
+def _key_regex(template: str, prefix_: str) -> re.Pattern:
+    rx = re.escape(f"{prefix_}/{template}")
+    for _, p, _, _ in string.Formatter().parse(template):
+        if p:
+            rx = rx.replace(re.escape("{" + p + "}"), f"(?P<{p}>[^/]+)")
+    return re.compile(rx)
 
 
 ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None, "liveliness token: the service instance is up")

@@ -140,6 +140,42 @@ def _cmd_eval(a):
     return 0
 
 
+def _cmd_train(a):
+    from services.embedding import jobs
+    from services.mesh.config import open_session
+
+    cfg = _cfg(a)
+    session = open_session(cfg)
+    try:
+        result = jobs.train_embedding(session, a.workspace, cfg.prefix, a.data_dir, a.fpv_arg, a.lmd_arg)
+    finally:
+        session.close()
+    if a.json:
+        print(json.dumps(result))
+    else:
+        print(f"{a.workspace}: FPV top-1 {result['fpv_top1']:.3f} (cell level {result['fpv_cell_top1']:.3f}), "
+              f"LMD top-1 {result['lmd_top1']:.3f}, trained in {result['train_seconds']:.0f} s")
+    return 0
+
+
+def _cmd_embed(a):
+    from services.embedding import jobs
+    from services.mesh.config import open_session
+
+    cfg = _cfg(a)
+    session = open_session(cfg)
+    try:
+        result = jobs.invariance(session, a.workspace, a.places, a.noise, a.seed, cfg.prefix)
+    finally:
+        session.close()
+    if a.json:
+        print(json.dumps(result))
+    else:
+        print(f"{a.workspace}: phi agrees across 12 headings at {100 * result['agree_rate']:.1f}% of {result['places']} places "
+              f"(noise {'on' if a.noise else 'off'}; mean |phi error| {result['mean_abs_phi_error_deg']:.1f} deg)")
+    return 0
+
+
 def _cmd_demo(a):
     """The main job, end to end on the embedded default (grows with later steps)."""
     from services.mesh import processes
@@ -212,6 +248,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_eval)
+
+    s = sub.add_parser("train", help="train models through the mesh")
+    s.add_argument("what", choices=["embedding"])
+    s.add_argument("--workspace", required=True)
+    s.add_argument("--data-dir", default="data", help="data sets (npz) and models/{workspace}/{fpv,lmd}.pt")
+    s.add_argument("--fpv-arg", action="append", default=[], help="extra train_fpv flag, e.g. --fpv-arg=--epochs=20")
+    s.add_argument("--lmd-arg", action="append", default=[], help="extra train_lmd flag")
+    s.add_argument("--json", action="store_true")
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_train)
+
+    s = sub.add_parser("embed", help="embedding measurements")
+    s.add_argument("what", choices=["invariance"])
+    s.add_argument("--workspace", required=True)
+    s.add_argument("--places", type=int, default=200)
+    s.add_argument("--noise", action="store_true", help="with the simulator's SLAM noise on the local maps")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_embed)
 
     s = sub.add_parser("demo", help="the main job end to end on the embedded mesh")
     s.add_argument("--workspace", nargs="+")

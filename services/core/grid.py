@@ -103,3 +103,16 @@ def occupancy_at(ws: Workspace, x, y) -> np.ndarray:
     out = np.full(np.shape(row), UNKNOWN, dtype=np.uint8)
     out[inside] = ws.occupancy[row[inside], col[inside]]
     return out
+
+
+def geometry_only(name: str, occupancy: np.ndarray, goal: tuple[float, float], origin: tuple[float, float],
+                  resolution: float = RESOLUTION_M, start_distance: tuple[float, float] = (1.0, 8.0),
+                  kind: str = "builtin", source: str = "") -> Workspace:
+    """A Workspace without colours, for clients that learn a grid over the mesh (oracle, trainers):
+    enough for motion, geodesics and place classes, not for rendering."""
+    occ = np.asarray(occupancy, dtype=np.uint8)
+    blank = np.zeros((1, 3), dtype=np.uint8)
+    return Workspace(name=name, occupancy=occ, region=np.zeros(occ.shape, dtype=np.int16), floor_rgb=blank,
+                     ceiling_rgb=blank, wall_rgb=np.zeros(occ.shape + (3,), dtype=np.uint8), goal=tuple(goal),
+                     start_distance=tuple(start_distance), origin=tuple(origin), resolution=resolution, kind=kind,
+                     source=source)

@@ -17,7 +17,7 @@ from protocol.oracle import (BestActionReply, BestActionRequest, DistanceReply, 
                              RewardRequest)
 from protocol.sim import InfoReply, InfoRequest
 from services.core import geodesic
-from services.core.grid import Workspace
+from services.core.grid import Workspace, geometry_only
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, call, wait_for_signal
 from services.oracle import planner
@@ -27,12 +27,8 @@ log = logging.getLogger("lmdpgn.oracle")
 
 def workspace_from_info(info: InfoReply) -> Workspace:
     """A geometry-only Workspace (no colours) from the simulator's facts."""
-    occ = np.array(info.grid.to_numpy())
-    blank = np.zeros((1, 3), dtype=np.uint8)
-    return Workspace(name=info.workspace, occupancy=occ, region=np.zeros(occ.shape, dtype=np.int16), floor_rgb=blank,
-                     ceiling_rgb=blank, wall_rgb=np.zeros(occ.shape + (3,), dtype=np.uint8), goal=tuple(info.goal),
-                     start_distance=tuple(info.start_distance_m), origin=tuple(info.origin), resolution=info.resolution_m,
-                     kind=info.kind, source=info.source)
+    return geometry_only(info.workspace, np.array(info.grid.to_numpy()), info.goal, info.origin, info.resolution_m,
+                         info.start_distance_m, info.kind, info.source)
 
 
 def _poses(items) -> np.ndarray:
