@@ -1,0 +1,227 @@
+"""Egocentric bird's-eye local maps (the TPV observation, DESIGN section 2).
+
+Frame
+-----
+A map of size S (51 by default) covers the disk of radius ``RADIUS_M`` = 2.5 m around the robot.
+Pixel pitch p = 2 RADIUS_M / (S - 1) metres (0.1 m for S = 51); the centre c = (S - 1) / 2
+(pixel (25, 25) for S = 51) is the robot. Pixel (r, c') shows the point at
+
+    forward = (c - r) p,   left = (c - c') p          (robot frame, metres)
+
+so row 0 is RADIUS_M ahead, column 0 is RADIUS_M to the robot's left, and the image is the
+robot frame seen from above with the heading up. World point of a pixel, robot at (x, y, psi):
+    x_w = x + forward cos psi - left sin psi,   y_w = y + forward sin psi + left cos psi.
+Turning the robot by +a degrees (counter-clockwise seen from above, to its left) rotates the map
+content by a degrees clockwise about the centre pixel, i.e. by ``-a`` in the sense of
+``cv2.getRotationMatrix2D`` (whose positive angle is counter-clockwise on screen):
+    map(x, y, psi + a) ~ cv2.warpAffine(map(x, y, psi), cv2.getRotationMatrix2D((c, c), -a, 1))
+up to resampling (tests/unit/test_localmap.py measures it).
+
+Content
+-------
+Pixels outside the disk (forward^2 + left^2 > RADIUS_M^2) are black (0, 0, 0) = unknown. Inside,
+a pixel is filled with the colour of the grid cell under its centre (nearest cell, no
+interpolation) when that cell is visible from the robot position. Visibility: ``N_RAYS`` rays
+(one per degree of world-frame bearing) are cast from the robot by exact grid traversal
+(render.cast_rays) to their first OCCUPIED / UNKNOWN / border cell, at most 2.7 m. A pixel is
+visible when its distance from the robot is at most the hit distance of the ray of its bearing
+(nearest degree), or when its cell is a blocked cell that some ray stopped in: the wall that a
+ray hits is seen, the cells behind it are not. Visible free cells show
+``ws.floor_rgb[ws.region]`` (no texture), visible OCCUPIED cells ``ws.wall_rgb``; UNKNOWN cells
+and the grid border stay black. Visibility depends on the position only, not on the heading.
+A robot on exact multiples of 0.1 m puts pixel centres on cell boundaries, where the cell
+chosen is up to float32 rounding (speckle along walls); generic poses do not have this.
+Measured (benchmarks/bench_render.py, apartment, batch 64, one core): about 70 us per 51x51 map,
+of which the 23,040 visibility rays are about 50 us.
+
+Noise (``LocalMapNoise``, DESIGN section 2): the whole map, visibility included, is rendered from
+a jittered pose, then known pixels drop to unknown independently.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.core.grid import Workspace
+from services.sim.noise import LocalMapNoise, apply_dropout, jitter_poses, require_rng
+from services.sim.render import _check_poses, cast_rays, rgba_to_rgb, scratch, tables
+
+RADIUS_M = 2.5
+"""Radius of the local map's circular field of view, metres."""
+DEFAULT_SIZE = 51
+"""Default map size: 0.1 m per pixel over the 2.5 m disk."""
+N_RAYS = 360
+"""Visibility rays per pose, one per degree (4.4 cm apart at 2.5 m, under a cell)."""
+
+
+def pixel_pitch_m(size: int) -> float:
+    """Metres per pixel of a local map of the given size."""
+    return 2.0 * RADIUS_M / (size - 1)
+
+
+def pixel_to_robot(size: int, r, c):
+    """Pixel (row, col) -> robot frame (forward, left) in metres."""
+    p, ctr = pixel_pitch_m(size), (size - 1) / 2.0
+    return (ctr - np.asarray(r, np.float64)) * p, (ctr - np.asarray(c, np.float64)) * p
+
+
+def robot_to_pixel(size: int, forward, left):
+    """Robot frame (forward, left) metres -> continuous pixel (row, col)."""
+    p, ctr = pixel_pitch_m(size), (size - 1) / 2.0
+    return ctr - np.asarray(forward, np.float64) / p, ctr - np.asarray(left, np.float64) / p
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Per-size constants over all S*S pixels, in cell units (res = 0.1 m)."""
+
+    size: int
+    fwd: np.ndarray
+    left: np.ndarray
+    """float32 (1, S*S): robot-frame offsets of the pixel centres, cells."""
+    rho: np.ndarray
+    """float32 (1, S*S): distance from the robot, cells; +inf outside the disk."""
+    inside: np.ndarray
+    """bool (1, S*S): inside the disk of radius RADIUS_M."""
+    bearing: np.ndarray
+    """float32 (1, S*S): robot-frame bearing atan2(left, forward) in ray bins (degrees / step)."""
+
+
+_LAYOUTS: dict[tuple[int, float], _Layout] = {}
+
+
+def _layout(size: int, res: float) -> _Layout:
+    key = (size, res)
+    lay = _LAYOUTS.get(key)
+    if lay is None:
+        r, c = np.indices((size, size))
+        fwd, left = pixel_to_robot(size, r.ravel(), c.ravel())
+        rho = np.hypot(fwd, left)
+        inside = rho <= RADIUS_M + 1e-9
+        as_row = lambda a, dt=np.float32: np.ascontiguousarray(a, dtype=dt)[None]  # noqa: E731
+        lay = _Layout(size=size, fwd=as_row(fwd / res), left=as_row(left / res),
+                      rho=as_row(np.where(inside, rho / res, np.inf)), inside=as_row(inside, bool),
+                      bearing=as_row(np.degrees(np.arctan2(left, fwd)) / (360.0 / N_RAYS)))
+        _LAYOUTS[key] = lay
+    return lay
+
+
+_ANG = np.radians(np.arange(N_RAYS) * (360.0 / N_RAYS))
+_RAY_DX, _RAY_DY = np.cos(_ANG), np.sin(_ANG)
+CHUNK_PIXELS = 1 << 16
+"""Pixels processed per chunk of poses (intermediates stay in cache)."""
+MAX_BATCH = 4096
+"""Poses rendered together; larger calls are split (keeps int32 indices below 2^31 on grids
+up to ~6,000 cells wide)."""
+
+
+def render_local_map(ws: Workspace, poses, size: int = DEFAULT_SIZE, noise: LocalMapNoise | None = None,
+                     rng: np.random.Generator | None = None) -> np.ndarray:
+    """Egocentric local maps, uint8 (N, size, size, 3) RGB; frame in the module docstring.
+
+    ``poses``: float (N, 3) of (x metres, y metres, psi degrees), world frame.
+    ``noise``: a ``LocalMapNoise`` (pose jitter and dropout drawn from ``rng``) or None (exact).
+    """
+    poses = _check_poses(poses)
+    size = int(size)
+    if not 8 <= size <= 512:
+        raise ValueError(f"size must be in 8..512, got {size}")
+    if noise is not None:
+        rng = require_rng(noise, rng)
+        poses = jitter_poses(poses, noise, rng)
+    tab = tables(ws)
+    lay = _layout(size, tab.res)
+    n = poses.shape[0]
+    packed = np.empty((n, size * size), dtype="<u4")
+    for a in range(0, n, MAX_BATCH):  # bounds every index below 2^31 (int32 arithmetic)
+        _render_batch(tab, lay, poses[a:a + MAX_BATCH], packed[a:a + MAX_BATCH])
+    out = rgba_to_rgb(packed.reshape(n, size, size))
+    if noise is not None:
+        out = apply_dropout(out, noise, rng)
+    return out
+
+
+def _render_batch(tab, lay: _Layout, poses: np.ndarray, packed: np.ndarray) -> None:
+    """Render packed maps (n, S*S) of at most MAX_BATCH poses."""
+    n, size = poses.shape[0], lay.size
+    # Visibility rays, world-frame bearings 0, 1, ..., 359 degrees, in cell units.
+    x0, y0 = tab.to_cells(poses[:, 0], poses[:, 1])
+    max_t = RADIUS_M / tab.res + 2.0
+    t, cell, _ = cast_rays(tab, np.repeat(x0, N_RAYS), np.repeat(y0, N_RAYS),
+                           np.tile(_RAY_DX, n), np.tile(_RAY_DY, n), max_t=max_t)
+    hit_r = t.astype(np.float32).reshape(n, N_RAYS)
+    hit_r3 = np.concatenate([hit_r, hit_r, hit_r], axis=1).ravel()  # bins -360..719 without modulo
+
+    # Walls hit by a ray, marked in a per-pose band of grid rows around the robot (the band
+    # holds every pixel of the square map: half-height RADIUS_M sqrt 2 plus a margin).
+    window = int(math.ceil(RADIUS_M * math.sqrt(2.0) / tab.res)) + 4
+    band = (2 * window + 1) * tab.wp
+    base = (np.floor(y0).astype(np.int64) - window) * tab.wp  # flat index of the band's first cell
+    offset = np.arange(n) * band - base                         # grid flat index -> seen index
+    seen = np.zeros(n * band, dtype=bool)
+    local = cell - np.repeat(base, N_RAYS)
+    wall_hit = (t <= max_t) & tab.blocked[cell] & (local >= 0) & (local < band)
+    seen[(cell + np.repeat(offset, N_RAYS))[wall_hit]] = True
+
+    psi = np.radians(poses[:, 2])
+    cos = np.cos(psi).astype(np.float32)[:, None]
+    sin = np.sin(psi).astype(np.float32)[:, None]
+    # Bin of a pixel = floor(bearing + psi + 0.5 step) + N_RAYS in [0, 3 N_RAYS) of its pose's
+    # row of hit_r3; the float part stays small (exact), the row offset is added as an integer.
+    bin_shift = (np.mod(poses[:, 2], 360.0) / (360.0 / N_RAYS) + 0.5 + N_RAYS).astype(np.float32)[:, None]
+    bin_row = (np.arange(n) * 3 * N_RAYS).astype(np.int32)[:, None]
+    x32, y32 = x0.astype(np.float32)[:, None], y0.astype(np.float32)[:, None]
+    offset32 = offset.astype(np.int32)[:, None]
+
+    step = max(1, CHUNK_PIXELS // (size * size))
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        _fill_chunk(tab, lay, x32[a:b], y32[a:b], cos[a:b], sin[a:b], bin_shift[a:b], bin_row[a:b],
+                    offset32[a:b], hit_r3, seen, packed[a:b])
+
+
+def _fill_chunk(tab, lay: _Layout, x0, y0, cos, sin, bin_shift, bin_row, offset, hit_r3, seen, out) -> None:
+    """Colour the pixels of k poses into packed ``out`` (k, S*S); arguments are (k, 1) columns."""
+    shape = out.shape
+    px = scratch("lm_px", shape, np.float32)
+    py = scratch("lm_py", shape, np.float32)
+    tmp = scratch("lm_tmp", shape, np.float32)
+    pcell = scratch("lm_cell", shape, np.int32)
+    ix = scratch("lm_ix", shape, np.int32)
+    vis = scratch("lm_vis", shape, bool)
+    hit = scratch("lm_hit", shape, np.float32)
+    seen_px = scratch("lm_seen", shape, bool)
+
+    # World cell of each pixel: (x, y) + forward (cos, sin) + left (-sin, cos).
+    np.multiply(lay.fwd, cos, out=px)
+    np.multiply(lay.left, sin, out=tmp)
+    px -= tmp
+    px += x0
+    np.multiply(lay.fwd, sin, out=py)
+    np.multiply(lay.left, cos, out=tmp)
+    py += tmp
+    py += y0
+    np.clip(px, 0, tab.wp - 1, out=px)
+    np.clip(py, 0, tab.hp - 1, out=py)
+    np.copyto(pcell, py, casting="unsafe")
+    np.copyto(ix, px, casting="unsafe")
+    pcell *= tab.wp
+    pcell += ix
+
+    # Free line of sight: no farther than the hit distance of the pixel's world-frame ray bin.
+    np.add(lay.bearing, bin_shift, out=tmp)
+    np.copyto(ix, tmp, casting="unsafe")
+    ix += bin_row
+    np.take(hit_r3, ix, out=hit, mode="clip")
+    np.less_equal(lay.rho, hit, out=vis)
+    # Or a wall cell that a ray stopped in.
+    np.add(pcell, offset, out=ix)
+    np.take(seen, ix, out=seen_px, mode="clip")
+    seen_px &= lay.inside
+    vis |= seen_px
+
+    np.take(tab.map_rgb, pcell, out=out, mode="clip")
+    out *= vis
