@@ -65,8 +65,6 @@ def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: 
 def observe(h: Hosted, name: str, eps: list[episodes.Episode], results, spec: ObserveSpec, noise_seed: list[int]) -> Observations:
     poses = np.stack([e.pose for e in eps])
     safe = motion.safe_mask(h.ws, poses)
-    if spec.image_format == "png" and len(eps) > 1 and (spec.fpv or spec.local_map):
-        raise ServiceError("bad_request", "image_format png carries one image: ask for one episode, or use raw", "observe.image_format")
     rng = np.random.default_rng(noise_seed)
     states = []
     for j, e in enumerate(eps):
@@ -80,6 +78,13 @@ def observe(h: Hosted, name: str, eps: list[episodes.Episode], results, spec: Ob
         fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
         local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
     )
+
+
+def check_png(spec: ObserveSpec, n: int) -> None:
+    """Refuse png for batches before anything moves (a refused request changes nothing)."""
+    if spec.image_format == "png" and n > 1 and (spec.fpv or spec.local_map):
+        raise ServiceError("bad_request", f"image_format png carries one image, but {n} are asked for: use raw for batches",
+                           "observe.image_format")
 
 
 def _episode_error(exc: episodes.EpisodeError) -> ServiceError:
@@ -112,6 +117,7 @@ class Simulator:
 
     def reset(self, req: ResetRequest, workspace: str) -> Observations:
         h = self._get(workspace)
+        check_png(req.observe, req.count)
         start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
         with h.lock:
             try:
@@ -128,6 +134,7 @@ class Simulator:
 
     def step(self, req: StepRequest, workspace: str) -> Observations:
         h = self._get(workspace)
+        check_png(req.observe, len(req.episodes))
         with h.lock:
             try:
                 results = h.table.step(req.episodes, req.actions)
@@ -144,8 +151,7 @@ class Simulator:
         if not np.isfinite(poses).all():
             raise ServiceError("bad_request", "poses must be finite", "poses")
         spec = req.observe
-        if spec.image_format == "png" and poses.shape[0] > 1:
-            raise ServiceError("bad_request", "image_format png carries one image: use raw for batches", "observe.image_format")
+        check_png(spec, poses.shape[0])
         rng = np.random.default_rng([req.seed, 3])
         with h.lock:
             return RenderReply(
