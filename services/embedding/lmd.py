@@ -1,0 +1,329 @@
+"""Local map descriptor: the invariant reference frame by hue-entropy minimisation.
+
+DESIGN section 4; paper, section "Invariant Reference Coordinate System".
+
+Input maps
+----------
+uint8 RGB (N, S, S, 3), egocentric: the robot at the centre pixel ``c = (S-1)/2``, its heading
+up (row 0 is ahead), its left on the left (a top-down view), black = unknown. A pixel
+``(row, col)`` sits at robot-frame ``forward = c - row``, ``left = c - col`` (pixels) and at
+angle ``theta = atan2(left, forward)``, degrees counter-clockwise from the heading.
+
+Sign convention of phi
+----------------------
+``phi`` (degrees, counter-clockwise, robot frame, in [0, 360)) is the direction, seen from the
+robot, of the canonical frame's forward axis. The canonical map is the local map expressed in
+that frame: rotating the map's frame by phi gives the canonical map, so the canonical pixel at
+canonical angle ``b`` shows what the local map shows at robot-frame angle ``b + phi`` (as a
+picture, the content turns clockwise by phi). Consequences, both tested:
+
+- an image of the map whose content is turned counter-clockwise by ``a`` degrees yields
+  ``phi + a``;
+- a robot at world heading ``psi`` gets ``psi + phi`` = the world direction of the canonical
+  axis, the same for every heading at one place (up to noise and resampling).
+
+A direction ``theta`` in the robot frame is ``theta - phi`` in the canonical frame. For the 13
+actions see :func:`robot_to_canonical_actions` / :func:`canonical_to_robot_actions`.
+
+Entropy and the reference region
+--------------------------------
+Hue is OpenCV's ``COLOR_RGB2HSV_FULL`` hue, integers 0..255 (the paper's M = 255: 256 bins),
+counted over the known (non-black) pixels only; achromatic pixels get OpenCV's hue 0. For a
+candidate ``phi`` the reference region is a fixed, *weighted* part of the canonical map: pixel
+``p`` at canonical angle ``d`` (its robot-frame angle minus phi) counts with weight ``w(d)``,
+and ``H(phi) = -sum_j p_j log2 p_j`` of the weighted, L1-normalised hue histogram. The region
+must not be the uniformly weighted disk (its histogram does not change with rotation).
+
+Default (measured, benchmarks/measure_embedding.py ``regions``): the *cardioid* window
+``w(d) = cos^2(d / 2) = (1 + cos d) / 2`` over the whole disk (``window="cos"``,
+``sector_deg=360``): weight 1 straight ahead, 1/2 to the sides, 0 behind -- a soft forward
+half-disk. Hard sectors (``window="box"``: 60..240 degrees, with or without an inner radius or
+smoothing of H over angle) agreed across the 12 headings at only 55-76 % of places, because a
+single pixel entering or leaving the sector moves the arg-min; soft windows make ``H`` a smooth
+function of phi, and the widest was the most consistent. The histogram is smoothed with a
+pseudo-count ``alpha`` (300 pixels of a 51x51 map, scaled by (S/51)^2) on every hue present
+anywhere in the map: the thin walls and furniture give hues of a few pixels whose
+``p log p`` terms are the most sensitive to resampling; the Dirichlet-smoothed estimate took
+the clean agree rate from 85-92 % to 98-99 % on the three built-in workspaces.
+
+``phi`` runs over multiples of ``step_deg`` (1 degree); pixels are binned by angle once, and
+all candidates cost one ``np.bincount`` and one product with a (B x B) circulant weight matrix.
+The minimum is chosen with a rotation-covariant tie-break: among angles within ``tol`` bits of
+the minimum the longest circular run wins and its middle is taken; equal runs go to the one
+whose centre sees the most known pixels, then to the smallest angle (the only non-covariant
+rule, a last resort). A flat profile (a single hue) takes the direction with the most known
+pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+HUE_BINS = 256
+N_HEADINGS = 12
+
+
+@dataclass(frozen=True)
+class ReferenceRegion:
+    """Where the entropy is measured, in the canonical frame, and how phi is searched."""
+
+    sector_deg: float = 360.0
+    """total width of the forward window, degrees (with ``window="box"``, 180 = the forward
+    half-disk, and 360 would be the rotation-invariant whole disk; with ``"cos"``, 360 is the
+    cardioid)."""
+    r_min: float = 0.0
+    """inner radius of the region, as a fraction of the disk radius."""
+    r_max: float = 1.0
+    """outer radius of the region, as a fraction of the disk radius."""
+    window: str = "cos"
+    """how pixels are weighted by their canonical angle d: "box" (1 inside the sector, a hard
+    sector) or "cos" (cos^2(pi d / sector_deg) inside it, a soft sector of the same total width
+    that makes H a smooth function of phi)."""
+    step_deg: float = 1.0
+    """spacing of the candidate angles, degrees (must divide 360)."""
+    smooth_deg: float = 0.0
+    """half-width of the circular box that smooths H over angle before the minimum, degrees."""
+    tol: float = 1e-9
+    """entropies within this many bits of the minimum count as ties."""
+    alpha: float = 300.0
+    """pseudo-count added to every hue present anywhere in the map, in pixels of a 51x51 map
+    (scaled by (S/51)^2): a Dirichlet-smoothed entropy estimate; 0 = the plain histogram."""
+
+    def to_dict(self) -> dict:
+        return {"sector_deg": self.sector_deg, "r_min": self.r_min, "r_max": self.r_max, "window": self.window,
+                "step_deg": self.step_deg, "smooth_deg": self.smooth_deg, "tol": self.tol, "alpha": self.alpha}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReferenceRegion":
+        return cls(**{k: (str(v) if k == "window" else float(v)) for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+DEFAULT_REGION = ReferenceRegion()
+"""The measured default (see benchmarks/measure_embedding.py and the README)."""
+
+
+@dataclass(frozen=True)
+class _Tables:
+    n_bins: int
+    window: int
+    pix_bin: np.ndarray  # (S*S,) angle bin of each region pixel, -1 outside the region
+    disk: np.ndarray  # (S*S,) bool: inside the field-of-view disk
+    circ: np.ndarray  # (B, B) float64: circ[b, a] = weight of angle bin b in the region at phi = a
+
+
+@lru_cache(maxsize=16)
+def _tables(size: int, region: ReferenceRegion) -> _Tables:
+    n_bins = int(round(360.0 / region.step_deg))
+    if abs(n_bins * region.step_deg - 360.0) > 1e-9:
+        raise ValueError(f"step_deg must divide 360, got {region.step_deg}")
+    window = int(round(region.sector_deg / region.step_deg))
+    if not 1 <= window <= n_bins:
+        raise ValueError(f"sector_deg must be in [step_deg, 360], got {region.sector_deg}")
+    c = (size - 1) / 2.0
+    rows, cols = np.mgrid[0:size, 0:size]
+    fwd = (c - rows).ravel()
+    left = (c - cols).ravel()
+    rad = np.hypot(fwd, left)
+    theta = np.degrees(np.arctan2(left, fwd)) % 360.0
+    b = np.floor(theta / region.step_deg).astype(np.int64) % n_bins
+    r_disk = c
+    inside = (rad > 0) & (rad >= region.r_min * r_disk) & (rad <= region.r_max * r_disk + 0.5)
+    pix_bin = np.where(inside, b, -1)
+    # weight of bin b (centre (b + 0.5) step) for the region centred at a * step
+    centre = (np.arange(n_bins) + 0.5) * region.step_deg
+    d = (centre[:, None] - np.arange(n_bins)[None, :] * region.step_deg + 180.0) % 360.0 - 180.0
+    half = region.sector_deg / 2.0
+    if region.window == "box":
+        # exactly ``window`` bins: a - W//2 .. a - W//2 + W - 1 (d measured to the bin centre)
+        off = (np.arange(n_bins)[:, None] - np.arange(n_bins)[None, :]) % n_bins
+        off = np.where(off >= n_bins - window // 2, off - n_bins, off)
+        circ = ((off >= -(window // 2)) & (off < window - window // 2)).astype(np.float64)
+    elif region.window == "cos":
+        circ = np.where(np.abs(d) < half, np.cos(np.pi * d / region.sector_deg) ** 2, 0.0)
+    else:
+        raise ValueError(f"window must be 'box' or 'cos', got {region.window!r}")
+    return _Tables(n_bins, window, pix_bin, rad <= r_disk + 0.5, circ)
+
+
+def hue_known(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(hue uint8 (N, S*S) in 0..255, known bool (N, S*S)) of RGB maps (N, S, S, 3)."""
+    maps = _check_maps(maps)
+    n, s = maps.shape[:2]
+    if n == 0:
+        return np.zeros((0, s * s), np.uint8), np.zeros((0, s * s), bool)
+    hsv = cv2.cvtColor(np.ascontiguousarray(maps.reshape(n * s, s, 3)), cv2.COLOR_RGB2HSV_FULL)
+    hue = hsv[..., 0].reshape(n, s * s)
+    known = maps.reshape(n, s * s, 3).any(axis=2)
+    return hue, known
+
+
+def entropy_profile(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION,
+                    chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Hue entropy (bits) of the reference region at every candidate phi.
+
+    Returns ``(H (N, B) float64, known (N, B) float64)``: entry ``[n, a]`` is for ``phi = a *
+    step_deg``; ``known`` is the region's (weighted) count of known pixels. Unsmoothed.
+    """
+    maps = _check_maps(maps)
+    n, s = maps.shape[:2]
+    t = _tables(s, region)
+    B = t.n_bins
+    hue, known = hue_known(maps)
+    H = np.empty((n, B))
+    K = np.empty((n, B))
+    for lo in range(0, n, chunk):
+        hi = min(n, lo + chunk)
+        m = hi - lo
+        sel = known[lo:hi] & (t.pix_bin >= 0)[None, :]
+        nn, pp = np.nonzero(sel)
+        # Entropy depends on the counts only, not on which hue they sit in: number each map's
+        # hues 0..k-1 (k = distinct hues in that map) to keep the arrays small.
+        key = nn * HUE_BINS + hue[lo:hi][nn, pp]
+        uniq, inv = np.unique(key, return_inverse=True)
+        first = np.searchsorted(uniq, np.arange(m) * HUE_BINS)
+        local = inv - first[nn]
+        kmax = int(np.diff(np.append(first, len(uniq))).max()) if len(uniq) else 1
+        idx = (nn * kmax + local) * B + t.pix_bin[pp]
+        counts = np.bincount(idx, minlength=m * kmax * B).reshape(m * kmax, B).astype(np.float64)
+        win = (counts @ t.circ).reshape(m, kmax, B)  # win[n, hue, a]: weighted count in region a
+        K[lo:hi] = win.sum(axis=1)
+        if region.alpha > 0:
+            present = counts.reshape(m, kmax, B).sum(axis=2) > 0  # (m, kmax)
+            win = win + region.alpha * (s / 51.0) ** 2 * present[:, :, None]
+        tot = win.sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slog = np.where(win > 0, win * np.log2(np.where(win > 0, win, 1.0)), 0.0).sum(axis=1)
+            h = np.where(tot > 1e-12, np.log2(np.maximum(tot, 1e-12)) - slog / np.maximum(tot, 1e-12), np.log2(HUE_BINS))
+        H[lo:hi] = np.maximum(h, 0.0)
+    return H, K
+
+
+def _smooth(H: np.ndarray, half_bins: int) -> np.ndarray:
+    if half_bins <= 0:
+        return H
+    B = H.shape[1]
+    w = 2 * half_bins + 1
+    ext = np.concatenate([H[:, B - half_bins:], H, H[:, :half_bins]], axis=1)
+    cs = np.concatenate([np.zeros((H.shape[0], 1)), np.cumsum(ext, axis=1)], axis=1)
+    return (cs[:, w:] - cs[:, :-w]) / w
+
+
+def _pick(H: np.ndarray, K: np.ndarray, tol: float) -> np.ndarray:
+    """Index of the minimum of each row with the covariant tie-break (module docstring)."""
+    n, B = H.shape
+    hmin = H.min(axis=1, keepdims=True)
+    cand = H <= hmin + tol
+    out = np.argmin(H, axis=1)
+    for r in np.nonzero(cand.sum(axis=1) > 1)[0]:
+        c = cand[r]
+        if c.all():
+            # flat profile: fall back to the most known pixels, then the smallest angle
+            out[r] = int(np.argmax(K[r]))
+            continue
+        # rotate so that index 0 is not a candidate: runs then do not wrap
+        off = int(np.argmin(c))
+        cc = np.roll(c, -off)
+        d = np.diff(np.concatenate([[0], cc.astype(np.int8), [0]]))
+        starts = np.nonzero(d == 1)[0]
+        ends = np.nonzero(d == -1)[0]
+        lens = ends - starts
+        best = np.nonzero(lens == lens.max())[0]
+        centres = (starts[best] + (lens[best] - 1) // 2 + off) % B
+        if len(centres) > 1:
+            k = K[r, centres]
+            centres = centres[k == k.max()]
+        out[r] = int(centres.min())
+    return out
+
+
+def find_phi(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> np.ndarray:
+    """phi (N,) degrees in [0, 360): the canonical frame of each map (module docstring)."""
+    H, K = entropy_profile(maps, region)
+    Hs = _smooth(H, int(round(region.smooth_deg / region.step_deg)))
+    a = _pick(Hs, K, region.tol)
+    return (a * region.step_deg) % 360.0
+
+
+def rotate_frame(maps: np.ndarray, phi_deg) -> np.ndarray:
+    """Express maps in a frame turned by ``phi_deg`` (CCW): canonical angle b <- robot angle b + phi.
+
+    Nearest-neighbour resampling (no new colours); pixels outside the field-of-view disk, or
+    whose source falls outside it, are black (unknown). ``rotate_frame(m, phi)`` with the phi
+    of :func:`find_phi` is the canonical map; ``rotate_frame(m, -a)`` turns the picture's
+    content counter-clockwise by ``a``.
+    """
+    maps = _check_maps(maps)
+    n, s = maps.shape[:2]
+    phi = np.broadcast_to(np.asarray(phi_deg, dtype=np.float64), (n,))
+    t = _tables(s, ReferenceRegion())
+    c = (s - 1) / 2.0
+    rows, cols = np.mgrid[0:s, 0:s]
+    fwd_c = (c - rows).ravel()[None, :]
+    left_c = (c - cols).ravel()[None, :]
+    ph = np.radians(phi)[:, None]
+    cos, sin = np.cos(ph), np.sin(ph)
+    fwd = cos * fwd_c - sin * left_c
+    left = sin * fwd_c + cos * left_c
+    src_r = np.rint(c - fwd).astype(np.int64)
+    src_c = np.rint(c - left).astype(np.int64)
+    ok = (src_r >= 0) & (src_r < s) & (src_c >= 0) & (src_c < s)
+    src = np.where(ok, src_r * s + src_c, 0)
+    ok &= t.disk[src] & t.disk[None, :]
+    flat = maps.reshape(n, s * s, 3)
+    out = np.take_along_axis(flat, src[:, :, None], axis=1)
+    out[~ok] = 0
+    return out.reshape(n, s, s, 3)
+
+
+def canonicalise(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> tuple[np.ndarray, np.ndarray]:
+    """``(phi_deg (N,), canonical maps uint8 (N, S, S, 3))`` for RGB local maps (N, S, S, 3)."""
+    phi = find_phi(maps, region)
+    return phi, rotate_frame(maps, phi)
+
+
+def shift_steps(phi_deg) -> np.ndarray:
+    """``m = round(phi / 30) mod 12`` (halves up): phi in whole 30-degree action steps."""
+    return np.mod(np.floor(np.asarray(phi_deg, dtype=np.float64) / 30.0 + 0.5), N_HEADINGS).astype(np.int64)
+
+
+def robot_to_canonical_actions(v, phi_deg) -> np.ndarray:
+    """Carry (..., 13) action vectors from the robot frame into the canonical frame.
+
+    Action k >= 1 points at robot-frame angle (k-1)*30, i.e. canonical angle (k-1)*30 - phi;
+    with ``m = shift_steps(phi)`` canonical action j takes robot action
+    ``1 + ((j-1) + m) mod 12``. Index 0 (theta_o) stays. ``phi_deg`` broadcasts over the rows.
+    """
+    v = np.asarray(v)
+    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
+    j = np.arange(N_HEADINGS)
+    src = 1 + (j[None, :] + m.reshape(-1, 1)) % N_HEADINGS
+    flat = v.reshape(-1, v.shape[-1])
+    out = flat.copy()
+    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
+    return out.reshape(v.shape)
+
+
+def canonical_to_robot_actions(v, phi_deg) -> np.ndarray:
+    """Inverse of :func:`robot_to_canonical_actions`: robot action k takes canonical
+    ``1 + ((k-1) - m) mod 12``; index 0 stays."""
+    v = np.asarray(v)
+    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
+    k = np.arange(N_HEADINGS)
+    src = 1 + (k[None, :] - m.reshape(-1, 1)) % N_HEADINGS
+    flat = v.reshape(-1, v.shape[-1])
+    out = flat.copy()
+    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
+    return out.reshape(v.shape)
+
+
+def _check_maps(maps) -> np.ndarray:
+    maps = np.asarray(maps)
+    if maps.ndim == 3:
+        maps = maps[None]
+    if maps.ndim != 4 or maps.shape[1] != maps.shape[2] or maps.shape[3] != 3 or maps.dtype != np.uint8:
+        raise ValueError(f"local maps must be uint8 (N, S, S, 3), got {maps.dtype} {maps.shape}")
+    return maps

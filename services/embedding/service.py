@@ -1,0 +1,96 @@
+"""The embedding service on the mesh: ``embed/{ws}/fpv`` and ``embed/{ws}/lmd``.
+
+Artefacts are read from ``{data_dir}/models/{workspace}/{fpv,lmd}.pt`` on first use and again
+whenever the file changes (so a model trained while the service runs is picked up). A missing
+or unusable artefact is answered ``not_ready`` with the command that makes it. Wiring only.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from protocol import keys
+from protocol.common import Image, NDArray
+from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
+from services.embedding import artefacts
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import Service, ServiceError, wait_for_signal
+
+log = logging.getLogger("lmdpgn.embedding")
+
+MAX_BATCH = 4096
+
+
+def image_batch(img: Image, field: str) -> np.ndarray:
+    """uint8 (N, H, W, 3) RGB from a wire Image (raw batch, raw single, or PNG)."""
+    if img.format == "png":
+        buf = cv2.imdecode(np.frombuffer(img.png, dtype=np.uint8), cv2.IMREAD_COLOR)
+        if buf is None:
+            raise ServiceError("bad_request", "png does not decode as an image", f"{field}.png")
+        return cv2.cvtColor(buf, cv2.COLOR_BGR2RGB)[None]
+    a = np.array(img.array.to_numpy())  # a writable copy: torch refuses to wrap read-only memory
+    a = a[None] if a.ndim == 3 else a
+    if not 1 <= a.shape[0] <= MAX_BATCH or min(a.shape[1:3]) < 8:
+        raise ServiceError("bad_request", f"need 1..{MAX_BATCH} images of at least 8 x 8 pixels, got {a.shape}", f"{field}.array.shape")
+    return a
+
+
+class Embedder:
+    def __init__(self, data_dir: str | Path):
+        self.models_dir = Path(data_dir) / "models"
+        self._loaded: dict[tuple[str, str], tuple[float, artefacts.Artefact]] = {}
+        self._lock = threading.Lock()
+        self.on_new_workspace = lambda name: None
+
+    def artefact(self, workspace: str, kind: str) -> artefacts.Artefact:
+        path = artefacts.artefact_path(self.models_dir, workspace, kind)
+        with self._lock:
+            try:
+                mtime = path.stat().st_mtime
+            except FileNotFoundError:
+                raise ServiceError("not_ready", f"no {kind} model for {workspace!r} at {path}: run "
+                                   f"`lmdpgn train embedding --workspace {workspace}`") from None
+            hit = self._loaded.get((workspace, kind))
+            if hit is not None and hit[0] == mtime:
+                return hit[1]
+            try:
+                art = artefacts.load_artefact(path, workspace, kind)
+            except artefacts.ArtefactError as exc:
+                raise ServiceError("not_ready", f"{exc}; run `lmdpgn train embedding --workspace {workspace}`") from None
+            first = not any(w == workspace for w, _ in self._loaded)
+            self._loaded[(workspace, kind)] = (mtime, art)
+            log.info("loaded %s (%s)", path, art.meta.get("metrics"))
+        if first:
+            self.on_new_workspace(workspace)
+        return art
+
+    def fpv(self, req: FpvEmbedRequest, workspace: str) -> FpvEmbedReply:
+        art = self.artefact(workspace, "fpv")
+        k = req.k or int(art.meta["rre_k"])
+        rre, top1 = artefacts.embed_fpv(art.model, image_batch(req.images, "images"), k)
+        return FpvEmbedReply(rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k)
+
+    def lmd(self, req: LmdEmbedRequest, workspace: str) -> LmdEmbedReply:
+        art = self.artefact(workspace, "lmd")
+        k = req.k or int(art.meta["rre_k"])
+        phi, rre, top1 = artefacts.embed_lmd(art.model, image_batch(req.maps, "maps"), k)
+        return LmdEmbedReply(phi_deg=[float(p) for p in phi], rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k)
+
+
+def main(cfg: MeshConfig, data_dir: str = "data") -> int:
+    import torch
+
+    torch.set_num_threads(1)  # one request at a time per endpoint; leave a core to the others
+    embedder = Embedder(data_dir)
+    session = open_session(cfg)
+    with Service(session, "embedding", prefix=cfg.prefix) as svc:
+        embedder.on_new_workspace = lambda name: svc.workspaces.append(name)
+        svc.serve(keys.EMBED_FPV, embedder.fpv)
+        svc.serve(keys.EMBED_LMD, embedder.lmd)
+        wait_for_signal()
+    return 0

@@ -1,0 +1,154 @@
+"""Train the local-map place classifier (50 cells; DESIGN section 4), CleanRL style.
+
+``train(config, render, grid, fits) -> metrics``: sample ``per_class`` poses in each of the 50
+cells (headings uniform), render their local maps through ``render`` (see :mod:`dataset`),
+canonicalise them (:mod:`lmd`, the reference region below), train the CNN on the canonical
+maps with cross-entropy, score a held-out set drawn with another seed, save the artefact.
+Metrics: ``lmd_top1`` (50 cells, held out) and ``train_seconds`` (data and training).
+
+Measured with the defaults (benchmarks/measure_embedding.py train, 2 CPU cores shared with
+other work): held-out top-1 95.9 / 94.9 / 94.9 % (apartment / office / house), 89 / 93 / 92 %
+on maps rendered with SLAM noise, about 45 s each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from services.embedding import nets
+from services.embedding.artefacts import artefact_path, save_artefact
+from services.embedding.dataset import RenderFn, build_lmd_dataset, epoch_seed, held_out_seed
+from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
+from services.embedding.places import FitsFn, PlaceGrid
+from services.embedding.train_fpv import parse_config as _parse
+
+log = logging.getLogger("train_lmd")
+
+
+@dataclass
+class Config:
+    workspace: str = "apartment"
+    """the workspace to train on (its name keys the data cache and the artefact)"""
+    seed: int = 0
+    """seed of the training poses, the render noise, the batch order and the weight init"""
+    epochs: int = 15
+    """passes over the training data (with ``fresh_epochs``, each over a newly drawn set)"""
+    batch_size: int = 128
+    """local maps per gradient step"""
+    lr: float = 3e-3
+    """peak learning rate of AdamW's one-cycle schedule"""
+    weight_decay: float = 1e-4
+    """AdamW weight decay"""
+    backbone: str = "small"
+    """"small" (CPU default) or "vgg16" (the paper profile)"""
+    map_size: int = 51
+    """side of the square local maps, pixels (51 = 0.1 m per pixel over the 2.5 m radius)"""
+    per_class: int = 100
+    """training local maps per cell (50 cells) and epoch, headings uniform over 360 degrees"""
+    fresh_epochs: bool = False
+    """draw, render and canonicalise new training poses every epoch instead of reusing one set"""
+    width: int = 32
+    """channels of the small CNN's first stage (later stages 2x, 4x, 8x)"""
+    val_per_class: int = 20
+    """held-out local maps per cell, drawn with another seed"""
+    data_dir: str = "data"
+    """folder of the cached data sets (.npz)"""
+    models_dir: str = "run/models"
+    """folder of the artefacts: {models_dir}/{workspace}/lmd.pt"""
+    noise: bool = False
+    """render the training maps with the simulator's SLAM noise (pose jitter, dropout)"""
+    augment: bool = True
+    """random small rotation (+-5 deg), shift (+-1 px) and 5 % pixel dropout on every batch of
+    canonical maps, the SLAM noise model; costs under a point of clean held-out accuracy
+    (apartment 95.9 % with, 96.6 % without) for robustness to noisy maps"""
+    sector_deg: float = DEFAULT_REGION.sector_deg
+    """reference region: width of the forward sector of the canonical map, degrees"""
+    r_min: float = DEFAULT_REGION.r_min
+    """reference region: inner radius, fraction of the map's radius"""
+    r_max: float = DEFAULT_REGION.r_max
+    """reference region: outer radius, fraction of the map's radius"""
+    step_deg: float = DEFAULT_REGION.step_deg
+    """spacing of the candidate canonical rotations, degrees"""
+    smooth_deg: float = DEFAULT_REGION.smooth_deg
+    """half-width of the smoothing of the entropy over angle, degrees"""
+    rre_k: int = 20
+    """default top-K of the reciprocal-rank embedding, stored in the artefact (held-out
+    nearest-neighbour retrieval of the cell: K=5 94.1-95.2 %, K=20 94.8-95.6 %, K=50
+    94.4-95.7 % on the three built-in workspaces)"""
+    threads: int = 2
+    """torch CPU threads"""
+    tag: str = ""
+    """extra key of the data cache (e.g. a fingerprint of the workspace generator)"""
+
+    @property
+    def region(self) -> ReferenceRegion:
+        return ReferenceRegion(sector_deg=self.sector_deg, r_min=self.r_min, r_max=self.r_max,
+                               step_deg=self.step_deg, smooth_deg=self.smooth_deg, tol=DEFAULT_REGION.tol)
+
+
+def run_name(config: Config) -> str:
+    return f"{config.workspace}__lmd_{config.backbone}__{config.seed}__{int(time.time())}"
+
+
+def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> dict:
+    """Build the data, train, evaluate held out, save the artefact; returns the metrics."""
+    t_start = time.perf_counter()
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    name = run_name(config)
+    log.info("run %s", name)
+    log.info("config %s", dataclasses.asdict(config))
+    region = config.region
+    common = dict(workspace=config.workspace, data_dir=config.data_dir, tag=config.tag, region=region)
+    train_set = build_lmd_dataset(render, grid, fits, config.per_class, config.seed, config.map_size,
+                                  noise=config.noise, **common)
+
+    def epoch_data(ep: int):
+        if ep == 0 or not config.fresh_epochs:
+            return train_set.images, train_set.labels
+        d = build_lmd_dataset(render, grid, fits, config.per_class, epoch_seed(config.seed, ep), config.map_size,
+                              noise=config.noise, workspace=config.workspace, region=region, data_dir=None)
+        return d.images, d.labels
+
+    val_set = build_lmd_dataset(render, grid, fits, config.val_per_class, held_out_seed(config.seed),
+                                config.map_size, noise=False, **common)
+    t_data = time.perf_counter() - t_start
+    log.info("data: %d train, %d held-out maps, %d empty cells, %.1f s",
+             len(train_set.labels), len(val_set.labels), len(train_set.empty), t_data)
+
+    net_kwargs: dict = {"width": config.width} if config.backbone == "small" else {}
+    model = nets.build(config.backbone, grid.n_cells, config.map_size, "lmd", **net_kwargs)
+    history = nets.fit_classifier(
+        model, epoch_data, epochs=config.epochs, batch_size=config.batch_size,
+        lr=config.lr, weight_decay=config.weight_decay, seed=config.seed,
+        augment=nets.augment_lmd if config.augment else None,
+        val=(val_set.images, val_set.labels), logger=log)
+    pred = nets.predict(model, val_set.images)
+    metrics = {
+        "lmd_top1": float(np.mean(pred == val_set.labels)),
+        "train_top1": history[-1]["train_top1"] if history else float("nan"),
+        "n_train": int(len(train_set.labels)) * (config.epochs if config.fresh_epochs else 1),
+        "n_val": int(len(val_set.labels)),
+        "empty_classes": len(train_set.empty),
+        "data_seconds": t_data,
+        "train_seconds": time.perf_counter() - t_start,
+    }
+    path = save_artefact(artefact_path(config.models_dir, config.workspace, "lmd"), model, {
+        "kind": "lmd", "workspace": config.workspace, "backbone": config.backbone, "net_kwargs": net_kwargs,
+        "n_classes": grid.n_cells, "input_size": config.map_size, "place_grid": grid.to_dict(),
+        "rre_k": config.rre_k, "lmd_region": region.to_dict(), "seed": config.seed, "run_name": name,
+        "metrics": metrics, "history": history, "config": dataclasses.asdict(config)})
+    metrics["artefact"] = str(path)
+    log.info("held out: lmd_top1=%.4f train_seconds=%.1f -> %s", metrics["lmd_top1"], metrics["train_seconds"], path)
+    return metrics
+
+
+def parse_config(argv: list[str] | None = None) -> Config:
+    """A ``Config`` from ``--field value`` arguments (booleans: ``--noise true``)."""
+    return _parse(argv, Config)  # type: ignore[return-value]

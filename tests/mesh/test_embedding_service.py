@@ -1,0 +1,79 @@
+"""The embedding service and its training job through a real router on loopback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocol import keys
+from protocol.common import ErrorCode, Image, NDArray
+from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
+from services.embedding import jobs
+from services.embedding.service import Embedder
+from services.mesh.config import open_session
+from services.mesh.runtime import RemoteError, Service, call
+from services.sim import localmap, render
+from services.sim.service import Simulator, host
+from services.sim.workspaces import load_workspace
+
+WS = "apartment"
+TINY = ["--epochs=1", "--per-class=1", "--val-per-class=1", "--threads=1"]
+
+
+@pytest.fixture
+def mesh(router, mesh_cfg, tmp_path):
+    sim = Simulator({WS: host(load_workspace(WS), cache_dir=None)})
+    sim_svc = Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix)
+    sim_svc.serve(keys.SIM_INFO, sim.info, workspace=WS)
+    sim_svc.serve(keys.SIM_RENDER, sim.render, workspace=WS)
+    emb_svc = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
+    emb = Embedder(tmp_path)
+    emb_svc.serve(keys.EMBED_FPV, emb.fpv)
+    emb_svc.serve(keys.EMBED_LMD, emb.lmd)
+    session = open_session(mesh_cfg)
+    yield session, tmp_path
+    session.close()
+    emb_svc.close()
+    sim_svc.close()
+
+
+def _images(kind: str, n: int = 3) -> Image:
+    ws = load_workspace(WS)
+    poses = np.array([[2.0 + 0.5 * i, 2.0, 30.0 * i] for i in range(n)])
+    arr = render.render_fpv(ws, poses) if kind == "fpv" else localmap.render_local_map(ws, poses)
+    return Image(format="raw", array=NDArray.of(arr))
+
+
+def test_embedding_without_a_model_is_not_ready_naming_the_train_command(mesh, mesh_cfg):
+    session, _ = mesh
+    with pytest.raises(RemoteError) as info:
+        call(session, keys.EMBED_FPV.key(mesh_cfg.prefix, workspace=WS), FpvEmbedRequest(images=_images("fpv")), FpvEmbedReply)
+    assert info.value.code == ErrorCode.not_ready
+    assert f"lmdpgn train embedding --workspace {WS}" in str(info.value)
+
+
+def test_training_through_the_mesh_writes_models_the_service_then_serves(mesh, mesh_cfg):
+    session, data_dir = mesh
+    result = jobs.train_embedding(session, WS, mesh_cfg.prefix, str(data_dir), TINY, TINY)
+    for k in ("fpv_top1", "fpv_cell_top1", "lmd_top1", "train_seconds"):
+        assert 0.0 <= result[k] <= (1.0 if k != "train_seconds" else 1e6)
+    fpv = call(session, keys.EMBED_FPV.key(mesh_cfg.prefix, workspace=WS), FpvEmbedRequest(images=_images("fpv"), k=5), FpvEmbedReply)
+    rre = fpv.rre.to_numpy()
+    assert rre.shape == (3, 600) and np.allclose(rre.sum(axis=1), 1.0, atol=1e-5)
+    assert ((rre > 0).sum(axis=1) == 5).all()
+    lmd = call(session, keys.EMBED_LMD.key(mesh_cfg.prefix, workspace=WS), LmdEmbedRequest(maps=_images("lmd")), LmdEmbedReply)
+    assert lmd.rre.to_numpy().shape == (3, 50) and len(lmd.phi_deg) == 3
+
+
+def test_a_corrupt_model_file_is_not_ready_and_the_service_keeps_serving(mesh, mesh_cfg):
+    session, data_dir = mesh
+    bad = data_dir / "models" / WS / "lmd.pt"
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"not a model")
+    key = keys.EMBED_LMD.key(mesh_cfg.prefix, workspace=WS)
+    with pytest.raises(RemoteError) as info:
+        call(session, key, LmdEmbedRequest(maps=_images("lmd")), LmdEmbedReply)
+    assert info.value.code == ErrorCode.not_ready and "corrupt" in str(info.value)
+    with pytest.raises(RemoteError) as again:  # still answering
+        call(session, key, LmdEmbedRequest(maps=_images("lmd")), LmdEmbedReply)
+    assert again.value.code == ErrorCode.not_ready
