@@ -50,8 +50,7 @@ def ensure_artefacts(data_dir: Path, workspace: str) -> tuple[Path, str]:
 def _server(endpoint: str, data_dir: str, ready, stop) -> None:
     import torch
 
-    from protocol import keys
-    from services.embedding.service import Embedder
+    from services.embedding.service import Embedder, serve_embedder
     from services.mesh.config import MeshConfig, open_session
     from services.mesh.runtime import Service
 
@@ -59,8 +58,7 @@ def _server(endpoint: str, data_dir: str, ready, stop) -> None:
     router = open_session(MeshConfig(listen=[endpoint]), mode="router")
     emb = Embedder(data_dir)
     svc = Service(open_session(MeshConfig(connect=[endpoint], prefix="bench")), "embedding", prefix="bench")
-    svc.serve(keys.EMBED_FPV, emb.fpv)
-    svc.serve(keys.EMBED_LMD, emb.lmd)
+    serve_embedder(svc, emb)
     ready.set()
     stop.wait(900)
     svc.close()

@@ -129,10 +129,9 @@ def bench_inprocess(workspace: str, seconds: float) -> tuple[dict[int, float], d
 # -- (b), (c) through the mesh -------------------------------------------------------------
 def _server(endpoint: str, workspace: str, reply_sizes: list[int], ready, stop) -> None:
     """Child: the router, the simulator Service wired as main wires it, and a raw queryable."""
-    from protocol import keys
     from services.mesh.config import MeshConfig, open_session
     from services.mesh.runtime import Service
-    from services.sim.service import Simulator, _PosePublisher, host
+    from services.sim.service import Simulator, host, serve_simulator
     from services.sim.workspaces import load_workspace
 
     router = open_session(MeshConfig(listen=[endpoint]), mode="router")
@@ -144,13 +143,7 @@ def _server(endpoint: str, workspace: str, reply_sizes: list[int], ready, stop) 
     hosted = {workspace: host(load_workspace(workspace), cache_dir=None)}
     sim = Simulator(hosted)
     svc = Service(open_session(cfg), "sim", prefix=PREFIX)
-    svc.workspaces = sorted(hosted)
-    for name, h in hosted.items():
-        h.publisher = _PosePublisher(svc, name)
-        svc.serve(keys.SIM_INFO, sim.info, workspace=name)
-        svc.serve(keys.SIM_RESET, sim.reset, workspace=name)
-        svc.serve(keys.SIM_STEP, sim.step, workspace=name)
-        svc.serve(keys.SIM_RENDER, sim.render, workspace=name)
+    serve_simulator(svc, sim)
     ready.set()
     stop.wait(900)
     svc.close()
@@ -181,8 +174,8 @@ def bench_mesh(workspace: str, seconds: float, inproc: dict[int, float], handler
         reset_key = keys.SIM_RESET.key(PREFIX, workspace=workspace)
         reset = lambda req: call(session, reset_key, req, Observations, timeout=60.0)  # noqa: E731
         spec = _spec()
-        print(f"\n(b) through the mesh: router + sim Service in a spawned child, client here; "
-              f"(c) raw zenoh get/reply of the same sizes in the same child")
+        print("\n(b) through the mesh: router + sim Service in a spawned child, client here; "
+              "(c) raw zenoh get/reply of the same sizes in the same child")
         print(f"{'batch':>6} {'req_B':>6} {'reply_KB':>9} {'mesh st/s':>10} {'in-proc st/s':>13} {'ratio':>6} "
               f"{'call_ms':>8} {'raw_ms':>7} {'handler_ms':>11} {'call-handler-raw':>17}")
         for batch in MESH_BATCHES:

@@ -186,6 +186,14 @@ def _cmd_demo(a):
     print("mesh up; logs in run/logs/", flush=True)
     try:
         _cmd_status(argparse.Namespace(**{**vars(a), "json": False, "timeout": 2.0}))
+        for ws in a.train_embedding:
+            from services.embedding.artefacts import artefact_path
+
+            if all(artefact_path("data/models", ws, k).is_file() for k in ("fpv", "lmd")):
+                print(f"{ws}: embedding models already in data/models/{ws}/ (delete them to retrain)")
+            else:
+                _cmd_train(argparse.Namespace(**{**vars(a), "workspace": ws, "data_dir": "data", "fpv_arg": [], "lmd_arg": [], "json": False}))
+            _cmd_embed(argparse.Namespace(**{**vars(a), "workspace": ws, "places": 200, "noise": False, "json": False}))
         for ws in workspaces:
             for planner in ("oracle", "random"):
                 _cmd_eval(argparse.Namespace(**{**vars(a), "workspace": ws, "planner": planner, "json": False,
@@ -274,6 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--keep", action="store_true", help="leave the mesh running")
+    s.add_argument("--train-embedding", nargs="*", default=["apartment"], metavar="W",
+                   help="workspaces whose place classifiers to train through the mesh if missing (default apartment)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_demo)
 

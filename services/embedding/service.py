@@ -82,6 +82,13 @@ class Embedder:
         return LmdEmbedReply(phi_deg=[float(p) for p in phi], rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k)
 
 
+def serve_embedder(svc: Service, embedder: Embedder) -> None:
+    """Declare the embedding endpoints (every workspace) on ``svc``."""
+    embedder.on_new_workspace = lambda name: svc.workspaces.append(name)
+    svc.serve(keys.EMBED_FPV, embedder.fpv)
+    svc.serve(keys.EMBED_LMD, embedder.lmd)
+
+
 def main(cfg: MeshConfig, data_dir: str = "data") -> int:
     import torch
 
@@ -89,8 +96,6 @@ def main(cfg: MeshConfig, data_dir: str = "data") -> int:
     embedder = Embedder(data_dir)
     session = open_session(cfg)
     with Service(session, "embedding", prefix=cfg.prefix) as svc:
-        embedder.on_new_workspace = lambda name: svc.workspaces.append(name)
-        svc.serve(keys.EMBED_FPV, embedder.fpv)
-        svc.serve(keys.EMBED_LMD, embedder.lmd)
+        serve_embedder(svc, embedder)
         wait_for_signal()
     return 0

@@ -90,13 +90,18 @@ class Oracle:
         return BestActionReply(actions=[int(a) for a in acts], distances_m=_opt(planner.distances(ws, field, p)))
 
 
+def serve_oracle(svc: Service, oracle: Oracle) -> None:
+    """Declare the oracle's endpoints (every workspace) on ``svc``."""
+    oracle.on_new_workspace = lambda name: svc.workspaces.append(name)
+    svc.serve(keys.ORACLE_DISTANCE, oracle.distance)
+    svc.serve(keys.ORACLE_REWARD, oracle.reward)
+    svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action)
+
+
 def main(cfg: MeshConfig) -> int:
     session = open_session(cfg)
     oracle = Oracle(session, cfg.prefix)
     with Service(session, "oracle", prefix=cfg.prefix) as svc:
-        oracle.on_new_workspace = lambda name: svc.workspaces.append(name)
-        svc.serve(keys.ORACLE_DISTANCE, oracle.distance)
-        svc.serve(keys.ORACLE_REWARD, oracle.reward)
-        svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action)
+        serve_oracle(svc, oracle)
         wait_for_signal()
     return 0

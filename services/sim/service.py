@@ -186,21 +186,25 @@ class _PosePublisher:
         self._session.put(key, payload)
 
 
+def serve_simulator(svc: Service, sim: Simulator) -> None:
+    """Declare every endpoint of every hosted workspace on ``svc``."""
+    svc.workspaces = sorted(sim.hosted)
+    for name, h in sim.hosted.items():
+        h.publisher = _PosePublisher(svc, name)
+        svc.serve(keys.SIM_INFO, sim.info, workspace=name)
+        svc.serve(keys.SIM_RESET, sim.reset, workspace=name)
+        svc.serve(keys.SIM_STEP, sim.step, workspace=name)
+        svc.serve(keys.SIM_RENDER, sim.render, workspace=name)
+
+
 def main(cfg: MeshConfig, workspaces: list[str]) -> int:
     hosted = {}
     for name in workspaces:
         ws = load_workspace(name)
         hosted[ws.name] = host(ws)
         log.info("hosting %s (%s, %d x %d cells)", ws.name, ws.kind, *ws.shape)
-    sim = Simulator(hosted)
     session = open_session(cfg)
     with Service(session, "sim", prefix=cfg.prefix) as svc:
-        svc.workspaces = sorted(hosted)
-        for name, h in hosted.items():
-            h.publisher = _PosePublisher(svc, name)
-            svc.serve(keys.SIM_INFO, sim.info, workspace=name)
-            svc.serve(keys.SIM_RESET, sim.reset, workspace=name)
-            svc.serve(keys.SIM_STEP, sim.step, workspace=name)
-            svc.serve(keys.SIM_RENDER, sim.render, workspace=name)
+        serve_simulator(svc, Simulator(hosted))
         wait_for_signal()
     return 0

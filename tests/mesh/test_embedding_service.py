@@ -9,7 +9,7 @@ from protocol import keys
 from protocol.common import ErrorCode, Image, NDArray
 from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
 from services.embedding import jobs
-from services.embedding.service import Embedder
+from services.embedding.service import Embedder, serve_embedder
 from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, call
 from services.sim import localmap, render
@@ -28,8 +28,7 @@ def mesh(router, mesh_cfg, tmp_path):
     sim_svc.serve(keys.SIM_RENDER, sim.render, workspace=WS)
     emb_svc = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
     emb = Embedder(tmp_path)
-    emb_svc.serve(keys.EMBED_FPV, emb.fpv)
-    emb_svc.serve(keys.EMBED_LMD, emb.lmd)
+    serve_embedder(emb_svc, emb)
     session = open_session(mesh_cfg)
     yield session, tmp_path
     session.close()

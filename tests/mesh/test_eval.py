@@ -12,12 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from protocol import keys
 from services.evaluate.episodes import OraclePlanner, RandomPlanner, evaluate
 from services.mesh.config import open_session
 from services.mesh.runtime import Service, wait_for
-from services.oracle.service import Oracle
-from services.sim.service import Simulator, _PosePublisher, host
+from services.oracle.service import Oracle, serve_oracle
+from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
@@ -35,17 +34,8 @@ def mesh(router, mesh_cfg, client):
     oracle = Oracle(oracle_session, mesh_cfg.prefix, cache_dir=None)
     with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as sim_svc, \
             Service(oracle_session, "oracle", prefix=mesh_cfg.prefix) as oracle_svc:
-        sim_svc.workspaces = sorted(hosted)
-        for name, h in hosted.items():
-            h.publisher = _PosePublisher(sim_svc, name)
-            sim_svc.serve(keys.SIM_INFO, simulator.info, workspace=name)
-            sim_svc.serve(keys.SIM_RESET, simulator.reset, workspace=name)
-            sim_svc.serve(keys.SIM_STEP, simulator.step, workspace=name)
-            sim_svc.serve(keys.SIM_RENDER, simulator.render, workspace=name)
-        oracle.on_new_workspace = lambda name: oracle_svc.workspaces.append(name)
-        oracle_svc.serve(keys.ORACLE_DISTANCE, oracle.distance)
-        oracle_svc.serve(keys.ORACLE_REWARD, oracle.reward)
-        oracle_svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action)
+        serve_simulator(sim_svc, simulator)
+        serve_oracle(oracle_svc, oracle)
         wait_for(client, ["sim", "oracle"], timeout=10.0, prefix=mesh_cfg.prefix)
         yield client
 

@@ -16,8 +16,8 @@ from protocol.oracle import (BestActionReply, BestActionRequest, DistanceReply, 
 from protocol.sim import Observations, ObserveSpec, ResetRequest, StepRequest
 from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, call, wait_for
-from services.oracle.service import Oracle
-from services.sim.service import Simulator, _PosePublisher, host
+from services.oracle.service import Oracle, serve_oracle
+from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
@@ -30,13 +30,7 @@ def sim(router, mesh_cfg):
     hosted = {WS: host(load_workspace(WS), cache_dir=None)}
     simulator = Simulator(hosted)
     with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
-        svc.workspaces = sorted(hosted)
-        for name, h in hosted.items():
-            h.publisher = _PosePublisher(svc, name)
-            svc.serve(keys.SIM_INFO, simulator.info, workspace=name)
-            svc.serve(keys.SIM_RESET, simulator.reset, workspace=name)
-            svc.serve(keys.SIM_STEP, simulator.step, workspace=name)
-            svc.serve(keys.SIM_RENDER, simulator.render, workspace=name)
+        serve_simulator(svc, simulator)
         yield simulator
 
 
@@ -46,10 +40,7 @@ def oracle(router, mesh_cfg):
     session = open_session(mesh_cfg)
     orc = Oracle(session, mesh_cfg.prefix, cache_dir=None)
     with Service(session, "oracle", prefix=mesh_cfg.prefix) as svc:
-        orc.on_new_workspace = lambda name: svc.workspaces.append(name)
-        svc.serve(keys.ORACLE_DISTANCE, orc.distance)
-        svc.serve(keys.ORACLE_REWARD, orc.reward)
-        svc.serve(keys.ORACLE_BEST_ACTION, orc.best_action)
+        serve_oracle(svc, orc)
         yield orc
 
 

@@ -21,7 +21,7 @@ from protocol.sim import (InfoReply, InfoRequest, Observations, ObserveSpec, Pos
 from services.mesh.config import open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, call, wait_for
 from services.sim import localmap, render
-from services.sim.service import Simulator, _PosePublisher, host
+from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
@@ -34,13 +34,7 @@ def sim(router, mesh_cfg):
     hosted = {WS: host(load_workspace(WS), cache_dir=None)}
     simulator = Simulator(hosted)
     with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
-        svc.workspaces = sorted(hosted)
-        for name, h in hosted.items():
-            h.publisher = _PosePublisher(svc, name)
-            svc.serve(keys.SIM_INFO, simulator.info, workspace=name)
-            svc.serve(keys.SIM_RESET, simulator.reset, workspace=name)
-            svc.serve(keys.SIM_STEP, simulator.step, workspace=name)
-            svc.serve(keys.SIM_RENDER, simulator.render, workspace=name)
+        serve_simulator(svc, simulator)
         yield simulator
 
 

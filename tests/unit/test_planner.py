@@ -103,8 +103,9 @@ def test_an_empty_distance_range_is_a_clear_error():
 
 @pytest.mark.parametrize("name", ["apartment", "office", "house"])
 def test_oracle_succeeds_at_least_95_percent_on_the_built_in_workspaces(name):
-    workspaces = pytest.importorskip("services.sim.workspaces")
-    ws = workspaces.load_workspace(name)
+    from services.sim.workspaces import load_workspace
+
+    ws = load_workspace(name)
     field = geodesic.distance_field(ws)
     rng = np.random.default_rng(7)
     res = planner.rollout(ws, field, planner.sample_starts(ws, field, 100, rng), rng, step_limit=50)
