@@ -70,6 +70,7 @@ def expected_files() -> dict[str, bytes]:
                 "reply": f"{ep.reply.__name__}.json" if ep.reply else None,
                 "error": "ErrorReply.json" if ep.kind == "query" else None,
                 "doc": ep.doc,
+                "available": not ep.planned,
             }
             for ep in ENDPOINTS
         ],

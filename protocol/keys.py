@@ -53,6 +53,9 @@ class Endpoint:
     request: type[BaseModel] | None
     reply: type[BaseModel] | None
     doc: str
+    planned: bool = False
+    """defined for the later steps (teacher, transfer module, student, evaluator); no service
+    of this version answers it yet"""
 
     @property
     def params(self) -> list[str]:
@@ -105,15 +108,15 @@ ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.
 EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply, "first-person images to 600-dim RRE")
 EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the 50-dim LMD RRE")
 
-TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets")
-TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher")
+TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets", planned=True)
+TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher", planned=True)
 
-KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made")
-KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged")
+KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made", planned=True)
+KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged", planned=True)
 
-STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply, "any student, any language: local maps to actions")
+STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply, "any student, any language: local maps to actions", planned=True)
 
-EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on a workspace")
+EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on a workspace", planned=True)
 
 ENDPOINTS: list[Endpoint] = [
     ALIVE, HEALTH,
