@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import cv2
 import numpy as np
@@ -36,10 +35,9 @@ def test_generation_is_deterministic(name, built):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_generation_takes_under_a_second(name):
-    t = time.perf_counter()
-    generate.generate(name)
-    assert time.perf_counter() - t < 1.0
+def test_generation_gives_the_named_builtin(name):
+    ws = generate.generate(name)
+    assert ws.name == name and ws.kind == "builtin"
 
 
 @pytest.mark.parametrize("name", NAMES)
