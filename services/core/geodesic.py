@@ -49,7 +49,13 @@ from pathlib import Path
 import numpy as np
 
 from services.core import motion
-from services.core.grid import FREE, ROBOT_RADIUS_M, Workspace, occupancy_at, world_to_cell
+from services.core.grid import (
+    FREE,
+    ROBOT_RADIUS_M,
+    Workspace,
+    occupancy_at,
+    world_to_cell,
+)
 
 NEAR_M = 0.2
 """Radius (metres) within which a continuous point may use a neighbouring cell's value."""

@@ -14,8 +14,6 @@ sees half a file. ``meta`` records what is needed to rebuild and to check the mo
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +24,7 @@ import torch
 from torch import nn
 
 from protocol.version import SCHEMA_VERSION
+from services.core.atomic import write_atomic
 from services.embedding import nets
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, canonicalise
 from services.embedding.places import PlaceGrid
@@ -69,19 +68,8 @@ def save_artefact(path, model: nn.Module, meta: dict) -> Path:
     missing = [k for k in _REQUIRED if k not in meta]
     if missing:
         raise ValueError(f"artefact metadata lacks {missing}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save({"meta": meta, "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    blob = {"meta": meta, "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
+    return write_atomic(path, lambda f: torch.save(blob, f))
 
 
 def load_artefact(path, expected_workspace: str, expected_kind: str | None = None) -> Artefact:

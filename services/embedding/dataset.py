@@ -26,13 +26,13 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple, Protocol
 
 import numpy as np
 from tqdm import tqdm
 
+from services.core.atomic import write_atomic
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, canonicalise
 from services.embedding.places import FitsFn, PlaceGrid, sample_poses_per_class
 
@@ -95,19 +95,7 @@ def region_key(region: ReferenceRegion) -> str:
 
 def save_npz_atomic(path: Path, **arrays) -> None:
     """Write an ``.npz`` atomically: temp file in the same folder, fsync, ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def _load_cached(path: Path, grid: PlaceGrid) -> PlaceData | None:

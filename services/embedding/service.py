@@ -16,7 +16,12 @@ import numpy as np
 
 from protocol import keys
 from protocol.common import Image, NDArray
-from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
+from protocol.embedding import (
+    FpvEmbedReply,
+    FpvEmbedRequest,
+    LmdEmbedReply,
+    LmdEmbedRequest,
+)
 from services.embedding import artefacts
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal

@@ -26,7 +26,12 @@ import torch
 
 from services.embedding import nets
 from services.embedding.artefacts import artefact_path, save_artefact
-from services.embedding.dataset import RenderFn, build_fpv_dataset, epoch_seed, held_out_seed
+from services.embedding.dataset import (
+    RenderFn,
+    build_fpv_dataset,
+    epoch_seed,
+    held_out_seed,
+)
 from services.embedding.places import N_HEADINGS, FitsFn, PlaceGrid
 
 log = logging.getLogger("train_fpv")

@@ -23,7 +23,12 @@ import torch
 
 from services.embedding import nets
 from services.embedding.artefacts import artefact_path, save_artefact
-from services.embedding.dataset import RenderFn, build_lmd_dataset, epoch_seed, held_out_seed
+from services.embedding.dataset import (
+    RenderFn,
+    build_lmd_dataset,
+    epoch_seed,
+    held_out_seed,
+)
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
 from services.embedding.places import FitsFn, PlaceGrid
 from services.embedding.train_fpv import parse_config as _parse

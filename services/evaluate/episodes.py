@@ -15,8 +15,19 @@ import numpy as np
 
 from protocol import keys
 from protocol.common import Pose
-from protocol.oracle import BestActionReply, BestActionRequest, DistanceReply, DistanceRequest
-from protocol.sim import EpisodeState, Observations, ObserveSpec, ResetRequest, StepRequest
+from protocol.oracle import (
+    BestActionReply,
+    BestActionRequest,
+    DistanceReply,
+    DistanceRequest,
+)
+from protocol.sim import (
+    EpisodeState,
+    Observations,
+    ObserveSpec,
+    ResetRequest,
+    StepRequest,
+)
 from services.evaluate.metrics import summarise
 from services.mesh.runtime import call
 

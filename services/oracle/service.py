@@ -13,13 +13,26 @@ import threading
 import numpy as np
 
 from protocol import keys
-from protocol.oracle import (BestActionReply, BestActionRequest, DistanceReply, DistanceRequest, RewardReply,
-                             RewardRequest)
+from protocol.oracle import (
+    BestActionReply,
+    BestActionRequest,
+    DistanceReply,
+    DistanceRequest,
+    RewardReply,
+    RewardRequest,
+)
 from protocol.sim import InfoReply, InfoRequest
 from services.core import geodesic
 from services.core.grid import Workspace, geometry_only
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, call, wait_for_signal
+from services.mesh.runtime import (
+    NoReply,
+    RemoteError,
+    Service,
+    ServiceError,
+    call,
+    wait_for_signal,
+)
 from services.oracle import planner
 
 log = logging.getLogger("lmdpgn.oracle")

@@ -32,7 +32,12 @@ import numpy as np
 
 from services.core.grid import FREE, OCCUPIED, RESOLUTION_M, ROBOT_RADIUS_M, Workspace
 from services.sim import paint
-from services.sim.maps import clearance_m, disk_components, grow_labels, point_clearance_m
+from services.sim.maps import (
+    clearance_m,
+    disk_components,
+    grow_labels,
+    point_clearance_m,
+)
 
 WALL = 2
 """Wall thickness, cells (0.2 m)."""

@@ -51,7 +51,14 @@ import cv2
 import numpy as np
 import yaml
 
-from services.core.grid import FREE, OCCUPIED, RESOLUTION_M, ROBOT_RADIUS_M, UNKNOWN, Workspace
+from services.core.grid import (
+    FREE,
+    OCCUPIED,
+    RESOLUTION_M,
+    ROBOT_RADIUS_M,
+    UNKNOWN,
+    Workspace,
+)
 from services.sim import paint
 
 log = logging.getLogger(__name__)

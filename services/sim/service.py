@@ -14,8 +14,18 @@ from protocol import keys
 from protocol.actions import STEP_M
 from protocol.codec import encode
 from protocol.common import Image, NDArray, Pose
-from protocol.sim import (EpisodeState, InfoReply, InfoRequest, Observations, ObserveSpec, PoseUpdate,
-                          RenderReply, RenderRequest, ResetRequest, StepRequest)
+from protocol.sim import (
+    EpisodeState,
+    InfoReply,
+    InfoRequest,
+    Observations,
+    ObserveSpec,
+    PoseUpdate,
+    RenderReply,
+    RenderRequest,
+    ResetRequest,
+    StepRequest,
+)
 from services.core import geodesic, motion
 from services.core.grid import ROBOT_RADIUS_M, Workspace
 from services.mesh.config import MeshConfig, open_session

@@ -7,7 +7,12 @@ import pytest
 
 from protocol import keys
 from protocol.common import ErrorCode, Image, NDArray
-from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
+from protocol.embedding import (
+    FpvEmbedReply,
+    FpvEmbedRequest,
+    LmdEmbedReply,
+    LmdEmbedRequest,
+)
 from services.embedding import jobs
 from services.embedding.service import Embedder, serve_embedder
 from services.mesh.config import open_session

@@ -11,27 +11,23 @@ import pytest
 
 from protocol import keys
 from protocol.common import ErrorCode, Pose
-from protocol.oracle import (BestActionReply, BestActionRequest, DistanceReply, DistanceRequest, RewardReply,
-                             RewardRequest, Transition)
+from protocol.oracle import (
+    BestActionReply,
+    BestActionRequest,
+    DistanceReply,
+    DistanceRequest,
+    RewardReply,
+    RewardRequest,
+    Transition,
+)
 from protocol.sim import Observations, ObserveSpec, ResetRequest, StepRequest
 from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, call, wait_for
 from services.oracle.service import Oracle, serve_oracle
-from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
-
-
-@pytest.fixture
-def sim(router, mesh_cfg):
-    """The simulator serving 'apartment' (the wiring of ``services/sim/service.py:main``)."""
-    hosted = {WS: host(load_workspace(WS), cache_dir=None)}
-    simulator = Simulator(hosted)
-    with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
-        serve_simulator(svc, simulator)
-        yield simulator
 
 
 @pytest.fixture

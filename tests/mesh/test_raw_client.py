@@ -7,28 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-from protocol import keys
-from services.mesh.config import open_session
-from services.mesh.runtime import Service
-from services.sim.service import Simulator, host
-from services.sim.workspaces import load_workspace
-
 SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "raw_client" / "raw_client.py"
 
 
-@pytest.fixture
-def sim_service(router, mesh_cfg):
-    sim = Simulator({"apartment": host(load_workspace("apartment"), cache_dir=None)})
-    svc = Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix)
-    for ep, fn in ((keys.SIM_INFO, sim.info), (keys.SIM_RESET, sim.reset), (keys.SIM_STEP, sim.step)):
-        svc.serve(ep, fn, workspace="apartment")
-    yield svc
-    svc.close()
-
-
-def test_raw_msgpack_client_gets_replies_and_a_named_error(sim_service, mesh_cfg):
+def test_raw_msgpack_client_gets_replies_and_a_named_error(sim, mesh_cfg):
     out = subprocess.run([sys.executable, str(SCRIPT), "--connect", mesh_cfg.connect[0], "--prefix", mesh_cfg.prefix],
                          capture_output=True, text=True, timeout=60, cwd="/")
     assert out.returncode == 0, out.stderr

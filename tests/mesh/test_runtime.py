@@ -13,7 +13,16 @@ from protocol.mesh import HealthReply, HealthRequest
 from protocol.oracle import DistanceReply, DistanceRequest
 from protocol.sim import RenderReply, RenderRequest
 from services.mesh.config import open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, alive, call, health_of, wait_for
+from services.mesh.runtime import (
+    NoReply,
+    RemoteError,
+    Service,
+    ServiceError,
+    alive,
+    call,
+    health_of,
+    wait_for,
+)
 
 
 def _distance(req: DistanceRequest, workspace: str) -> DistanceReply:

@@ -16,26 +16,29 @@ import pytest
 from protocol import keys
 from protocol.codec import decode, decode_error, to_wire
 from protocol.common import ErrorCode, NDArray
-from protocol.sim import (InfoReply, InfoRequest, Observations, ObserveSpec, PoseUpdate, RenderReply, RenderRequest,
-                          ResetRequest, StepRequest)
-from services.mesh.config import open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, call, wait_for
+from protocol.sim import (
+    InfoReply,
+    InfoRequest,
+    Observations,
+    ObserveSpec,
+    PoseUpdate,
+    RenderReply,
+    RenderRequest,
+    ResetRequest,
+    StepRequest,
+)
+from services.mesh.runtime import (
+    NoReply,
+    RemoteError,
+    ServiceError,
+    call,
+    wait_for,
+)
 from services.sim import localmap, render
-from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
 FPV, LMAP = 64, 51
-
-
-@pytest.fixture
-def sim(router, mesh_cfg):
-    """The Simulator whose handlers serve 'apartment' on the mesh (the wiring of ``main``)."""
-    hosted = {WS: host(load_workspace(WS), cache_dir=None)}
-    simulator = Simulator(hosted)
-    with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
-        serve_simulator(svc, simulator)
-        yield simulator
 
 
 @pytest.fixture

@@ -14,7 +14,12 @@ import pytest
 import torch
 
 from services.embedding import artefacts, nets, train_fpv, train_lmd
-from services.embedding.artefacts import ArtefactError, embed_fpv, embed_lmd, load_artefact
+from services.embedding.artefacts import (
+    ArtefactError,
+    embed_fpv,
+    embed_lmd,
+    load_artefact,
+)
 from services.embedding.dataset import build_fpv_dataset, build_lmd_dataset
 from services.embedding.places import PlaceGrid, fits_from_occupancy
 

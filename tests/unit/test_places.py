@@ -7,7 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.embedding.places import PlaceGrid, fits_from_occupancy, sample_poses_per_class
+from services.embedding.places import (
+    PlaceGrid,
+    fits_from_occupancy,
+    sample_poses_per_class,
+)
 
 WIDE = PlaceGrid.from_bbox((0.0, 0.0, 10.0, 5.0))
 

@@ -9,8 +9,14 @@ import pytest
 
 from services.core.grid import FREE, OCCUPIED, UNKNOWN, Workspace
 from services.sim.noise import FpvNoise
-from services.sim.render import (CAMERA_HEIGHT_M, UNKNOWN_WALL_RGB, WALL_HEIGHT_M, cast_rays,
-                                 render_fpv, tables)
+from services.sim.render import (
+    CAMERA_HEIGHT_M,
+    UNKNOWN_WALL_RGB,
+    WALL_HEIGHT_M,
+    cast_rays,
+    render_fpv,
+    tables,
+)
 
 RED, GREEN, BLUE, YELLOW = (220, 20, 20), (20, 200, 20), (20, 20, 220), (210, 210, 20)
 FLOOR = np.uint8([[90, 60, 30], [30, 90, 60]])
