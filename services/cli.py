@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -22,6 +23,23 @@ def _mesh_args(p: argparse.ArgumentParser) -> None:
 
 def _cfg(a: argparse.Namespace) -> MeshConfig:
     return MeshConfig.from_env(connect=a.connect, listen=a.listen, config_file=a.zenoh_config, prefix=a.prefix)
+
+
+@contextlib.contextmanager
+def _session(a: argparse.Namespace):
+    """A client session on the mesh for one command, closed however the command ends."""
+    from services.mesh.config import open_session
+
+    session = open_session(_cfg(a))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def _report(a: argparse.Namespace, result: dict, line: str) -> int:
+    print(json.dumps(result) if a.json else line)
+    return 0
 
 
 def _cmd_router(a):
@@ -44,14 +62,10 @@ def _cmd_serve(a):
 
 
 def _cmd_status(a):
-    from services.mesh.config import open_session
     from services.mesh.runtime import health_of
 
-    session = open_session(_cfg(a))
-    try:
+    with _session(a) as session:
         rows = health_of(session, _cfg(a).prefix, timeout=a.timeout)
-    finally:
-        session.close()
     if a.json:
         print(json.dumps([r.model_dump(mode="json") if hasattr(r, "model_dump") else {"service": r[0], "instance": r[1], "error": r[2]} for r in rows], indent=2))
         return 0
@@ -120,60 +134,34 @@ def _cmd_eval(a):
     from tqdm import tqdm
 
     from services.evaluate.episodes import OraclePlanner, RandomPlanner, evaluate
-    from services.mesh.config import open_session
 
-    cfg = _cfg(a)
-    session = open_session(cfg)
-    try:
-        planner = RandomPlanner(seed=a.seed) if a.planner == "random" else OraclePlanner(session, a.workspace, cfg.prefix)
+    prefix = _cfg(a).prefix
+    with _session(a) as session:
+        planner = RandomPlanner(seed=a.seed) if a.planner == "random" else OraclePlanner(session, a.workspace, prefix)
         with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
-            summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, cfg.prefix, progress=bar.update)
-    finally:
-        session.close()
-    if a.json:
-        print(json.dumps(summary))
-    else:
-        lo, hi = summary["success_ci95"]
-        print(f"{summary['workspace']:<14} {summary['planner']:<8} success {100 * summary['success_rate']:5.1f}% "
-              f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {summary['spl']:.3f}  final {summary['mean_final_distance_m']:.2f} m  "
-              f"collisions/ep {summary['collisions_per_episode']:.2f}  ({summary['episodes']} episodes, seed {a.seed})")
-    return 0
+            s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
+    lo, hi = s["success_ci95"]
+    return _report(a, s, f"{s['workspace']:<14} {s['planner']:<8} success {100 * s['success_rate']:5.1f}% "
+                   f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {s['spl']:.3f}  final {s['mean_final_distance_m']:.2f} m  "
+                   f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})")
 
 
 def _cmd_train(a):
     from services.embedding import jobs
-    from services.mesh.config import open_session
 
-    cfg = _cfg(a)
-    session = open_session(cfg)
-    try:
-        result = jobs.train_embedding(session, a.workspace, cfg.prefix, a.data_dir, a.fpv_arg, a.lmd_arg)
-    finally:
-        session.close()
-    if a.json:
-        print(json.dumps(result))
-    else:
-        print(f"{a.workspace}: FPV top-1 {result['fpv_top1']:.3f} (cell level {result['fpv_cell_top1']:.3f}), "
-              f"LMD top-1 {result['lmd_top1']:.3f}, trained in {result['train_seconds']:.0f} s")
-    return 0
+    with _session(a) as session:
+        r = jobs.train_embedding(session, a.workspace, _cfg(a).prefix, a.data_dir, a.fpv_arg, a.lmd_arg)
+    return _report(a, r, f"{a.workspace}: FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f}), "
+                   f"LMD top-1 {r['lmd_top1']:.3f}, trained in {r['train_seconds']:.0f} s")
 
 
 def _cmd_embed(a):
     from services.embedding import jobs
-    from services.mesh.config import open_session
 
-    cfg = _cfg(a)
-    session = open_session(cfg)
-    try:
-        result = jobs.invariance(session, a.workspace, a.places, a.noise, a.seed, cfg.prefix)
-    finally:
-        session.close()
-    if a.json:
-        print(json.dumps(result))
-    else:
-        print(f"{a.workspace}: phi agrees across 12 headings at {100 * result['agree_rate']:.1f}% of {result['places']} places "
-              f"(noise {'on' if a.noise else 'off'}; mean |phi error| {result['mean_abs_phi_error_deg']:.1f} deg)")
-    return 0
+    with _session(a) as session:
+        r = jobs.invariance(session, a.workspace, a.places, a.noise, a.seed, _cfg(a).prefix)
+    return _report(a, r, f"{a.workspace}: phi agrees across 12 headings at {100 * r['agree_rate']:.1f}% of {r['places']} places "
+                   f"(noise {'on' if a.noise else 'off'}; mean |phi error| {r['mean_abs_phi_error_deg']:.1f} deg)")
 
 
 def _cmd_demo(a):
