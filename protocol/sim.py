@@ -56,13 +56,16 @@ class ObserveSpec(Value):
 
 
 class ResetRequest(Message):
-    """Start ``count`` episodes. Episode k of seed s has id '{s}-{k}' and its own generator."""
+    """Start ``count`` episodes. Episode k of seed s has id '{s}-{k}' ('{tag}-{s}-{k}' with a tag)
+    and its own generator, seeded by (s, k) alone."""
 
     count: int = Field(1, ge=1, le=1024)
     seed: int = Field(0, ge=0, le=2**63 - 1)
     step_limit: int = Field(50, ge=1, le=10_000, description="steps before the episode ends unsuccessful")
     starts: list[Pose] | None = Field(None, max_length=1024, description="explicit start poses (world frame); else drawn from the start-distance range")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
+    tag: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.]+$",
+                            description="namespaces the episode ids, so that clients using the same seed do not replace each other's episodes")
 
     @model_validator(mode="after")
     def _starts_match(self) -> "ResetRequest":

@@ -3,11 +3,14 @@
 A planner is anything with ``act(states, observations) -> list[int]`` (a ``Planner``): the
 random planner, the oracle, and later the teacher, the student and any foreign student are
 scored by the same ``evaluate`` function, on the same seeded starts. Episodes run in one batch
-of ``episodes`` resets (ids ``{seed}-{k}``), 50 steps, success within 0.25 m of the goal.
+of ``episodes`` resets (ids ``eval.{planner}.{pid}-{seed}-{k}``: the starts depend on the seed
+alone, the tag keeps concurrent evaluations apart), 50 steps, success within 0.25 m of the goal.
 """
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -96,11 +99,17 @@ def distances(session, workspace: str, poses: list[Pose], prefix: str | None = N
     return call(session, keys.ORACLE_DISTANCE.key(prefix, workspace=workspace), DistanceRequest(poses=poses), DistanceReply, timeout=30.0).distances_m
 
 
+def _tag(name: str) -> str:
+    """An episode-id tag per planner and process: two evaluations at once never share episodes."""
+    return f"eval.{re.sub(r'[^A-Za-z0-9_]', '_', name)[:16]}.{os.getpid()}"
+
+
 def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
                  prefix: str | None = None, progress=None) -> list[dict]:
     """Run ``episodes`` test episodes; return one record per episode (see metrics.py)."""
     obs = call(session, keys.SIM_RESET.key(prefix, workspace=workspace),
-               ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe), Observations, timeout=60.0)
+               ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe, tag=_tag(planner.name)),
+               Observations, timeout=60.0)
     starts = [s.pose for s in obs.states]
     shortest = distances(session, workspace, starts, prefix)
     final: dict[str, EpisodeState] = {}

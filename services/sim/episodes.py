@@ -173,8 +173,8 @@ class EpisodeTable:
             del self.episodes[k]
 
     def reset(self, n: int, seed: int, step_limit: int, start=None,
-              dist_range: tuple[float, float] | None = None) -> list[Episode]:
-        """Start ``n`` episodes ``f"{seed}-{k}"``, k = 0..n-1.
+              dist_range: tuple[float, float] | None = None, tag: str | None = None) -> list[Episode]:
+        """Start ``n`` episodes ``f"{seed}-{k}"`` (``f"{tag}-{seed}-{k}"`` with a tag), k = 0..n-1.
 
         ``start``: None (random, per-episode generator), one pose (x m, y m, psi deg) for all,
         or n poses. A given start must be a pose where the disk fits.
@@ -204,7 +204,9 @@ class EpisodeTable:
             starts = starts.copy()
             starts[:, 2] = motion.normalise_deg(starts[:, 2])
         dists = geodesic.geodesic_distance(self.ws, self.field, starts)
-        ids = [f"{seed}-{k}" for k in range(n)]
+        # a tag keeps two clients that use the same seed from replacing each other's episodes;
+        # the generator depends on (seed, k) alone, so a tag changes ids, not trajectories
+        ids = [f"{tag}-{seed}-{k}" if tag else f"{seed}-{k}" for k in range(n)]
         self._make_room(ids)
         out = []
         for k, (eid, g) in enumerate(zip(ids, rngs)):

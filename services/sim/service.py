@@ -131,7 +131,7 @@ class Simulator:
         start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
         with h.lock:
             try:
-                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start)
+                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag)
             except episodes.InvalidRequest as exc:
                 raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
             except episodes.EpisodeError as exc:

@@ -167,3 +167,12 @@ def test_a_step_reports_the_safe_mask_at_the_new_pose():
     res = t.step([e.id for e in eps], [1] * 8)
     for e, r in zip(eps, res):
         assert r.safe == tuple(motion.safe_mask(WS, e.pose)[0].tolist())
+
+
+def test_a_tag_namespaces_ids_without_changing_the_trajectory():
+    table = EpisodeTable(WS, FIELD)
+    plain = table.reset(1, seed=9, step_limit=5)[0]
+    tagged = table.reset(1, seed=9, step_limit=5, tag="eval.oracle")[0]
+    assert (plain.id, tagged.id) == ("9-0", "eval.oracle-9-0")
+    assert np.array_equal(plain.start, tagged.start)
+    assert "9-0" in table and "eval.oracle-9-0" in table
