@@ -42,8 +42,9 @@ def test_sigkilled_service_disappears_from_liveliness(oracle_process, client, me
     assert gone_s < 10.0
 
 
-def test_sigterm_exits_zero_and_leaves_the_mesh(oracle_process, client, mesh_cfg):
-    oracle_process.send_signal(signal.SIGTERM)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_or_sigint_exits_zero_and_leaves_the_mesh(oracle_process, client, mesh_cfg, sig):
+    oracle_process.send_signal(sig)
     assert oracle_process.wait(timeout=15) == 0
     assert all(s != "oracle" for s, _ in alive(client, mesh_cfg.prefix))
 
