@@ -5,6 +5,10 @@ client is this process. Payloads (request and reply each) of 100 B, 10 KB and 15
 median and p90 round trip in microseconds and the ratio runtime / raw, measured in the same run.
 Target: the runtime adds at most 30% over raw Zenoh at 10 KB.
 
+Where the overhead goes, also printed per size: ``server_us`` is a raw get carrying the encoded
+request to the runtime's service, minus the raw round trip (the worker-thread hand-off, decode,
+handler, encode on the server); ``codec_us`` is the client's encode + decode measured in process.
+
     .venv/bin/python benchmarks/bench_mesh.py [--n 2000]
 """
 
@@ -59,6 +63,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and path")
     n = ap.parse_args().n
     from protocol import keys
+    from protocol.codec import decode, encode
     from protocol.common import Image, NDArray
     from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
     from services.mesh.config import MeshConfig, open_session
@@ -72,7 +77,7 @@ def main() -> None:
     if not ready.wait(60):
         raise SystemExit("bench server did not start")
     session = open_session(MeshConfig(connect=[endpoint], prefix="bench"))
-    print(f"{'payload':>8} {'raw_us':>8} {'call_us':>8} {'raw_p90':>8} {'call_p90':>9} {'ratio':>6}")
+    print(f"{'payload':>8} {'raw_us':>8} {'call_us':>8} {'raw_p90':>8} {'call_p90':>9} {'ratio':>6} {'server_us':>9} {'codec_us':>8}")
     ratios = {}
     for size in SIZES:
         side = max(1, int(np.sqrt(max(1, size - 80) / 3)))
@@ -83,20 +88,33 @@ def main() -> None:
         for _ in range(200):  # warm both paths
             list(session.get(raw_key, payload=raw_payload, timeout=5.0))
             call(session, key, req, LmdEmbedReply, timeout=5.0)
-        raw_t, call_t = [], []
-        for _ in range(n):  # interleave so that machine noise hits both alike
+        encoded = encode(req)
+        raw_t, call_t, svc_t = [], [], []
+        for _ in range(n):  # interleave so that machine noise hits all alike
             t0 = time.perf_counter()
             for r in session.get(raw_key, payload=raw_payload, timeout=5.0):
                 r.ok.payload.to_bytes()
             t1 = time.perf_counter()
             call(session, key, req, LmdEmbedReply, timeout=5.0)
             t2 = time.perf_counter()
+            for r in session.get(key, payload=encoded, timeout=5.0):
+                r.ok.payload.to_bytes()
+            t3 = time.perf_counter()
             raw_t.append(t1 - t0)
             call_t.append(t2 - t1)
+            svc_t.append(t3 - t2)
+        reply_bytes = r.ok.payload.to_bytes()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            encode(req)
+            decode(reply_bytes, LmdEmbedReply)
+        codec_us = (time.perf_counter() - t0) / n * 1e6
         med_raw, med_call = statistics.median(raw_t) * 1e6, statistics.median(call_t) * 1e6
         p90 = lambda xs: float(np.percentile(xs, 90)) * 1e6  # noqa: E731
         ratios[size] = med_call / med_raw
-        print(f"{size:>8} {med_raw:>8.0f} {med_call:>8.0f} {p90(raw_t):>8.0f} {p90(call_t):>9.0f} {ratios[size]:>6.2f}")
+        server_us = statistics.median(svc_t) * 1e6 - med_raw
+        print(f"{size:>8} {med_raw:>8.0f} {med_call:>8.0f} {p90(raw_t):>8.0f} {p90(call_t):>9.0f} {ratios[size]:>6.2f} "
+              f"{server_us:>9.0f} {codec_us:>8.0f}")
     verdict = "meets" if ratios[10_000] <= 1.30 else "MISSES"
     print(f"runtime overhead at 10 KB: {100 * (ratios[10_000] - 1):+.0f}% ({verdict} the <= +30% target)")
     session.close()

@@ -74,7 +74,8 @@ def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: 
 
 def observe(h: Hosted, name: str, eps: list[episodes.Episode], results, spec: ObserveSpec, noise_seed: list[int]) -> Observations:
     poses = np.stack([e.pose for e in eps])
-    safe = motion.safe_mask(h.ws, poses)
+    # a step already reports the safe mask at the new pose; only a reset needs it computed
+    safe = np.array([r.safe for r in results]) if results is not None else motion.safe_mask(h.ws, poses)
     rng = np.random.default_rng(noise_seed)
     states = []
     for j, e in enumerate(eps):

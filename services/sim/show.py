@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from services.core import motion
-from services.core.grid import FREE, OCCUPIED, Workspace, world_to_cell
+from services.core.grid import FREE, OCCUPIED, Workspace
 from services.sim import localmap, render
 
 
@@ -23,7 +23,6 @@ def map_picture(ws: Workspace, scale: int = 4) -> np.ndarray:
 
 def to_pixel(ws: Workspace, x: float, y: float, scale: int) -> tuple[int, int]:
     """World metres -> (u, v) pixel of ``map_picture`` (v from the top)."""
-    row, col = world_to_cell(ws, x, y)
     fr = (y - ws.origin[1]) / ws.resolution
     fc = (x - ws.origin[0]) / ws.resolution
     return int(round(fc * scale)), int(round((ws.shape[0] - fr) * scale))

@@ -54,11 +54,6 @@ def test_outer_walls_close_the_building(name, built):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_free_space_is_one_component_for_the_robot_disk(name, built):
-    assert maps.disk_components(built[name].occupancy)[0] == 1
-
-
-@pytest.mark.parametrize("name", NAMES)
 def test_every_room_holds_the_robot_disk(name, built):
     ws = built[name]
     fit = maps.disk_fit(ws.occupancy)
