@@ -20,6 +20,7 @@ setup: $(STAMP)
 test: $(STAMP)
 	$(BIN)/lmdpgn schema --check
 	$(BIN)/python -m pytest -q tests
+	bash tests/conformance/run.sh
 
 demo: $(STAMP)
 	$(BIN)/lmdpgn demo

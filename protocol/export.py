@@ -47,7 +47,8 @@ def _json_bytes(obj):
 
 
 def _dumps(obj) -> str:
-    return json.dumps(obj, indent=2, sort_keys=True) + "\n"
+    # keys in the order the models define them (schema_version first): the order msgpack maps carry
+    return json.dumps(obj, indent=2) + "\n"
 
 
 def expected_files() -> dict[str, bytes]:
