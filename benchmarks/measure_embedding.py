@@ -129,12 +129,14 @@ def cmd_train(name: str, fresh: bool = True, threads: int = 2, fpv_over: dict | 
               lmd_over: dict | None = None) -> dict:
     ws, render, grid, fits = setup(name)
     tmp = tempfile.mkdtemp(prefix="lmdpgn-bench-")
-    data_dir = tmp if fresh else "data"
-    models = str(Path(tmp) / "models")
+    data_dir = tmp  # artefacts go to {tmp}/models: a measurement never replaces the served models
+    if not fresh:  # reuse the cached data sets of data/ without writing there
+        for cached in Path("data").glob("*.npz"):
+            (Path(tmp) / cached.name).symlink_to(cached.resolve())
     t0 = time.perf_counter()
-    fc = train_fpv.Config(workspace=name, data_dir=data_dir, models_dir=models, threads=threads, **(fpv_over or {}))
+    fc = train_fpv.Config(workspace=name, data_dir=data_dir, threads=threads, **(fpv_over or {}))
     mf = train_fpv.train(fc, render, grid, fits)
-    lc = train_lmd.Config(workspace=name, data_dir=data_dir, models_dir=models, threads=threads, **(lmd_over or {}))
+    lc = train_lmd.Config(workspace=name, data_dir=data_dir, threads=threads, **(lmd_over or {}))
     ml = train_lmd.train(lc, render, grid, fits)
     total = time.perf_counter() - t0
     out = {"fpv": mf, "lmd": ml, "both_seconds": total}
@@ -154,7 +156,7 @@ def cmd_train(name: str, fresh: bool = True, threads: int = 2, fpv_over: dict | 
         e_va, _ = embed_fpv(fa.model, va.images, k)
         ret[f"fpv_k{k}"] = retrieval(e_tr, tr.labels // 12, e_va, va.labels // 12)
         # the teacher's view: 600 -> 50 folding, as used by the KD (DESIGN section 4)
-    from services.embedding.rre import rre
+    from services.core.rre import rre
     from services.embedding.artefacts import predict_proba
     p_tr, p_va = predict_proba(la.model, ltr.images), predict_proba(la.model, lva.images)
     for k in (5, 20, 50):

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+import numpy as np
+
 NUM_ACTIONS = 13
 STEP_M = 0.5
 """Length of the straight move after every turn, metres."""
@@ -43,3 +45,47 @@ def turn_degrees(action: int) -> float:
     if not 1 <= action <= 12:
         raise ValueError(f"action must be in 0..12, got {action}")
     return float((action - 1) * TURN_STEP_DEG)
+
+# -- the action frame: robot <-> canonical (DESIGN section 7) ---------------------------------
+# phi (degrees, counter-clockwise, robot frame) is the direction, seen from the robot, of the
+# canonical frame's forward axis: the local map descriptor's phi (embed/{ws}/lmd). A direction
+# theta in the robot frame is theta - phi in the canonical frame. Rounding phi to whole
+# 30-degree steps makes the change of frame a cyclic shift of actions 1..12; theta_o (0) stays.
+
+N_TURNS = 12
+# fixed-heading actions 1..12, one per 30-degree step
+
+
+def shift_steps(phi_deg) -> np.ndarray:
+    """``m = round(phi / 30) mod 12`` (halves up): phi in whole 30-degree action steps."""
+    return np.mod(np.floor(np.asarray(phi_deg, dtype=np.float64) / 30.0 + 0.5), N_TURNS).astype(np.int64)
+
+
+def robot_to_canonical_actions(v, phi_deg) -> np.ndarray:
+    """Carry (..., 13) action vectors from the robot frame into the canonical frame.
+
+    Action k >= 1 points at robot-frame angle (k-1)*30, i.e. canonical angle (k-1)*30 - phi;
+    with ``m = shift_steps(phi)`` canonical action j takes robot action
+    ``1 + ((j-1) + m) mod 12``. Index 0 (theta_o) stays. ``phi_deg`` broadcasts over the rows.
+    """
+    v = np.asarray(v)
+    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
+    j = np.arange(N_TURNS)
+    src = 1 + (j[None, :] + m.reshape(-1, 1)) % N_TURNS
+    flat = v.reshape(-1, v.shape[-1])
+    out = flat.copy()
+    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
+    return out.reshape(v.shape)
+
+
+def canonical_to_robot_actions(v, phi_deg) -> np.ndarray:
+    """Inverse of :func:`robot_to_canonical_actions`: robot action k takes canonical
+    ``1 + ((k-1) - m) mod 12``; index 0 stays."""
+    v = np.asarray(v)
+    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
+    k = np.arange(N_TURNS)
+    src = 1 + (k[None, :] - m.reshape(-1, 1)) % N_TURNS
+    flat = v.reshape(-1, v.shape[-1])
+    out = flat.copy()
+    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
+    return out.reshape(v.shape)

@@ -9,8 +9,8 @@ import logging
 import sys
 
 from services.mesh.config import MeshConfig, MeshUnreachable
+from services.mesh.table import DEFAULT_WORKSPACES, SERVICES
 
-DEFAULT_WORKSPACES = ["apartment", "office", "house"]
 
 
 def _mesh_args(p: argparse.ArgumentParser) -> None:
@@ -49,16 +49,9 @@ def _cmd_router(a):
 
 
 def _cmd_serve(a):
-    if a.service == "sim":
-        from services.sim import service
-        return service.main(_cfg(a), a.workspace or DEFAULT_WORKSPACES)
-    if a.service == "oracle":
-        from services.oracle import service
-        return service.main(_cfg(a))
-    if a.service == "embedding":
-        from services.embedding import service
-        return service.main(_cfg(a), data_dir=a.data_dir)
-    raise SystemExit(f"unknown service {a.service}")
+    from services.mesh.table import by_name
+
+    return by_name(a.service).run(_cfg(a), a)
 
 
 def _cmd_status(a):
@@ -146,13 +139,22 @@ def _cmd_eval(a):
                    f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})")
 
 
-def _cmd_train(a):
-    from services.embedding import jobs
+def _train_embedding(a, workspace: str, data_dir: str) -> dict:
+    from services.core.configs import config_from_args
+    from services.embedding import jobs, train_fpv, train_lmd
 
+    fpv = config_from_args(train_fpv.Config, a, "fpv-", workspace=workspace, data_dir=data_dir)
+    lmd = config_from_args(train_lmd.Config, a, "lmd-", workspace=workspace, data_dir=data_dir)
     with _session(a) as session:
-        r = jobs.train_embedding(session, a.workspace, _cfg(a).prefix, a.data_dir, a.fpv_arg, a.lmd_arg)
-    return _report(a, r, f"{a.workspace}: FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f}), "
-                   f"LMD top-1 {r['lmd_top1']:.3f}, trained in {r['train_seconds']:.0f} s")
+        return jobs.train_embedding(session, fpv, lmd, _cfg(a).prefix)
+
+
+def _cmd_train(a):
+    if a.what == "embedding":
+        r = _train_embedding(a, a.workspace, a.data_dir)
+        return _report(a, r, f"{a.workspace}: FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f}), "
+                       f"LMD top-1 {r['lmd_top1']:.3f}, trained in {r['train_seconds']:.0f} s")
+    raise SystemExit(f"unknown trainer {a.what}")
 
 
 def _cmd_embed(a):
@@ -180,7 +182,8 @@ def _cmd_demo(a):
             if all(artefact_path("data/models", ws, k).is_file() for k in ("fpv", "lmd")):
                 print(f"{ws}: embedding models already in data/models/{ws}/ (delete them to retrain)")
             else:
-                _cmd_train(argparse.Namespace(**{**vars(a), "workspace": ws, "data_dir": "data", "fpv_arg": [], "lmd_arg": [], "json": False}))
+                _cmd_train(argparse.Namespace(**{**vars(_defaults("train", "embedding")), **vars(a), "what": "embedding",
+                                                "workspace": ws, "data_dir": "data", "json": False}))
             _cmd_embed(argparse.Namespace(**{**vars(a), "workspace": ws, "places": 200, "noise": False, "json": False}))
         for ws in workspaces:
             for planner in ("oracle", "random"):
@@ -193,49 +196,68 @@ def _cmd_demo(a):
     return 0
 
 
+def _trainer_args(t: argparse.ArgumentParser) -> None:
+    from services.core.configs import add_config_args
+    from services.embedding import train_fpv, train_lmd
+
+    add_config_args(t.add_argument_group("first-person classifier (train_fpv.Config)"), train_fpv.Config, "fpv-",
+                    skip=("workspace", "data_dir"))
+    add_config_args(t.add_argument_group("local map classifier (train_lmd.Config)"), train_lmd.Config, "lmd-",
+                    skip=("workspace", "data_dir"))
+
+
+def _defaults(*path: str) -> argparse.Namespace:
+    """The parsed defaults of a subcommand (for commands that run others, like the demo)."""
+    p = build_parser()
+    args = list(path)
+    if path[:2] == ("train", "embedding"):
+        args += ["--workspace", "x"]
+    return p.parse_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lmdpgn", description=__doc__)
+    p = argparse.ArgumentParser(prog="lmdpgn", description=__doc__, allow_abbrev=False)
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    s = sub.add_parser("router", help="run the embedded Zenoh router")
+    s = sub.add_parser("router", allow_abbrev=False, help="run the embedded Zenoh router")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_router)
 
-    s = sub.add_parser("serve", help="run one service")
-    s.add_argument("service", choices=["sim", "oracle", "embedding"])
-    s.add_argument("--workspace", nargs="+", help="sim: workspaces to host (names or workspace YAML files)")
-    s.add_argument("--data-dir", default="data", help="embedding: where the trained artefacts are")
+    s = sub.add_parser("serve", allow_abbrev=False, help="run one service")
+    s.add_argument("service", choices=[r.name for r in SERVICES], help="; ".join(f"{r.name}: {r.doc}" for r in SERVICES))
+    s.add_argument("--workspace", nargs="+", help=f"sim: workspaces to host, names or workspace YAML files (default {' '.join(DEFAULT_WORKSPACES)})")
+    s.add_argument("--data-dir", default="data", help="embedding, teacher: the folder whose models/ they serve (default data)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_serve)
 
-    s = sub.add_parser("status", help="list live services and their health")
+    s = sub.add_parser("status", allow_abbrev=False, help="list live services and their health")
     s.add_argument("--json", action="store_true")
     s.add_argument("--timeout", type=float, default=2.0)
     _mesh_args(s)
     s.set_defaults(fn=_cmd_status)
 
-    s = sub.add_parser("schema", help="write protocol/schema and protocol/vectors (or --check them)")
+    s = sub.add_parser("schema", allow_abbrev=False, help="write protocol/schema and protocol/vectors (or --check them)")
     s.add_argument("--check", action="store_true")
     s.set_defaults(fn=_cmd_schema)
 
-    s = sub.add_parser("up", help="start the router and services in the background (run/)")
+    s = sub.add_parser("up", allow_abbrev=False, help="start the router and services in the background (run/)")
     s.add_argument("--workspace", nargs="+")
     s.add_argument("--timeout", type=float, default=30.0)
     _mesh_args(s)
     s.set_defaults(fn=_cmd_up)
 
-    s = sub.add_parser("sim", help="simulator tools")
+    s = sub.add_parser("sim", allow_abbrev=False, help="simulator tools")
     simsub = s.add_subparsers(dest="sim_cmd", required=True)
-    simsub.add_parser("list", help="built-in and shipped workspaces: name TAB builtin|map")
-    t = simsub.add_parser("show", help="a picture: map, first-person view and local map side by side")
+    simsub.add_parser("list", allow_abbrev=False, help="built-in and shipped workspaces: name TAB builtin|map")
+    t = simsub.add_parser("show", allow_abbrev=False, help="a picture: map, first-person view and local map side by side")
     t.add_argument("--workspace", required=True)
     t.add_argument("--pose", help="x,y,psi in metres, metres, degrees (default: a random start)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True)
     s.set_defaults(fn=_cmd_sim)
 
-    s = sub.add_parser("eval", help="score a planner through the mesh (50 steps, success within 0.25 m)")
+    s = sub.add_parser("eval", allow_abbrev=False, help="score a planner through the mesh (50 steps, success within 0.25 m)")
     s.add_argument("--planner", choices=["oracle", "random"], required=True)
     s.add_argument("--workspace", required=True)
     s.add_argument("--episodes", type=int, default=100)
@@ -245,17 +267,17 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_args(s)
     s.set_defaults(fn=_cmd_eval)
 
-    s = sub.add_parser("train", help="train models through the mesh")
-    s.add_argument("what", choices=["embedding"])
-    s.add_argument("--workspace", required=True)
-    s.add_argument("--data-dir", default="data", help="data sets (npz) and models/{workspace}/{fpv,lmd}.pt")
-    s.add_argument("--fpv-arg", action="append", default=[], help="extra train_fpv flag, e.g. --fpv-arg=--epochs=20")
-    s.add_argument("--lmd-arg", action="append", default=[], help="extra train_lmd flag")
-    s.add_argument("--json", action="store_true")
-    _mesh_args(s)
+    s = sub.add_parser("train", allow_abbrev=False, help="train models through the mesh")
+    trainers = s.add_subparsers(dest="what", required=True)
+    t = trainers.add_parser("embedding", allow_abbrev=False, help="both place classifiers of a workspace (FPV and LMD)")
+    t.add_argument("--workspace", required=True, help="the workspace to train on (served by `lmdpgn serve sim`)")
+    t.add_argument("--data-dir", default="data", help="data sets (npz) and models/{workspace}/{fpv,lmd}.pt (default data)")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    _trainer_args(t)
+    _mesh_args(t)
     s.set_defaults(fn=_cmd_train)
 
-    s = sub.add_parser("embed", help="embedding measurements")
+    s = sub.add_parser("embed", allow_abbrev=False, help="embedding measurements")
     s.add_argument("what", choices=["invariance"])
     s.add_argument("--workspace", required=True)
     s.add_argument("--places", type=int, default=200)
@@ -265,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_args(s)
     s.set_defaults(fn=_cmd_embed)
 
-    s = sub.add_parser("demo", help="the main job end to end on the embedded mesh")
+    s = sub.add_parser("demo", allow_abbrev=False, help="the main job end to end on the embedded mesh")
     s.add_argument("--workspace", nargs="+")
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
@@ -275,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_args(s)
     s.set_defaults(fn=_cmd_demo)
 
-    s = sub.add_parser("down", help="stop what `up` started")
+    s = sub.add_parser("down", allow_abbrev=False, help="stop what `up` started")
     s.set_defaults(fn=_cmd_down)
     return p
 

@@ -16,8 +16,12 @@ Frames and axes
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # the wire type, for annotations only: core does not depend on the protocol
+    from protocol.sim import InfoReply
 
 FREE = 0
 OCCUPIED = 1
@@ -116,3 +120,13 @@ def geometry_only(name: str, occupancy: np.ndarray, goal: tuple[float, float], o
                      ceiling_rgb=blank, wall_rgb=np.zeros(occ.shape + (3,), dtype=np.uint8), goal=tuple(goal),
                      start_distance=tuple(start_distance), origin=tuple(origin), resolution=resolution, kind=kind,
                      source=source)
+
+
+def from_info(info: "InfoReply") -> Workspace:
+    """The geometry-only Workspace of a simulator's ``sim/{ws}/info`` reply (grid included):
+    what a client of the mesh (oracle, trainers, transfer module) needs for motion, geodesics
+    and place classes, without the colours."""
+    if info.grid is None:
+        raise ValueError(f"the info of {info.workspace!r} carries no grid: ask with include_grid=True")
+    return geometry_only(info.workspace, np.array(info.grid.to_numpy()), info.goal, info.origin, info.resolution_m,
+                         info.start_distance_m, info.kind, info.source)

@@ -297,12 +297,5 @@ def apply_action(ws: Workspace, pose, action: int, rng: np.random.Generator) -> 
     return out[0], bool(collided[0])
 
 
-def move_end_points(poses, headings_deg) -> np.ndarray:
-    """Unobstructed end points (N, K, 2) of 0.5 m moves from poses (N, 3) along headings (N, K)."""
-    p = _as_poses(poses)
-    rad = np.deg2rad(np.asarray(headings_deg, dtype=np.float64))
-    return np.stack([p[:, 0, None] + STEP_M * np.cos(rad), p[:, 1, None] + STEP_M * np.sin(rad)], axis=-1)
-
-
 SUCCESS_RADIUS_M = 0.25
 """An episode succeeds when the robot's centre is within this distance of the goal (DESIGN 1)."""

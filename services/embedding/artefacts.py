@@ -25,10 +25,10 @@ from torch import nn
 
 from protocol.version import SCHEMA_VERSION
 from services.core.atomic import write_atomic
+from services.core.rre import rre
 from services.embedding import nets
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, canonicalise
 from services.embedding.places import PlaceGrid
-from services.embedding.rre import rre
 
 ARTEFACT_FORMAT = 1
 KINDS = ("fpv", "lmd")

@@ -23,7 +23,8 @@ picture, the content turns clockwise by phi). Consequences, both tested:
   axis, the same for every heading at one place (up to noise and resampling).
 
 A direction ``theta`` in the robot frame is ``theta - phi`` in the canonical frame. For the 13
-actions see :func:`robot_to_canonical_actions` / :func:`canonical_to_robot_actions`.
+actions see :func:`protocol.actions.robot_to_canonical_actions` (part of the wire contract: a
+foreign student needs the same convention).
 
 Entropy and the reference region
 --------------------------------
@@ -283,41 +284,6 @@ def canonicalise(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> 
     """``(phi_deg (N,), canonical maps uint8 (N, S, S, 3))`` for RGB local maps (N, S, S, 3)."""
     phi = find_phi(maps, region)
     return phi, rotate_frame(maps, phi)
-
-
-def shift_steps(phi_deg) -> np.ndarray:
-    """``m = round(phi / 30) mod 12`` (halves up): phi in whole 30-degree action steps."""
-    return np.mod(np.floor(np.asarray(phi_deg, dtype=np.float64) / 30.0 + 0.5), N_HEADINGS).astype(np.int64)
-
-
-def robot_to_canonical_actions(v, phi_deg) -> np.ndarray:
-    """Carry (..., 13) action vectors from the robot frame into the canonical frame.
-
-    Action k >= 1 points at robot-frame angle (k-1)*30, i.e. canonical angle (k-1)*30 - phi;
-    with ``m = shift_steps(phi)`` canonical action j takes robot action
-    ``1 + ((j-1) + m) mod 12``. Index 0 (theta_o) stays. ``phi_deg`` broadcasts over the rows.
-    """
-    v = np.asarray(v)
-    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
-    j = np.arange(N_HEADINGS)
-    src = 1 + (j[None, :] + m.reshape(-1, 1)) % N_HEADINGS
-    flat = v.reshape(-1, v.shape[-1])
-    out = flat.copy()
-    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
-    return out.reshape(v.shape)
-
-
-def canonical_to_robot_actions(v, phi_deg) -> np.ndarray:
-    """Inverse of :func:`robot_to_canonical_actions`: robot action k takes canonical
-    ``1 + ((k-1) - m) mod 12``; index 0 stays."""
-    v = np.asarray(v)
-    m = np.broadcast_to(shift_steps(phi_deg), v.shape[:-1])
-    k = np.arange(N_HEADINGS)
-    src = 1 + (k[None, :] - m.reshape(-1, 1)) % N_HEADINGS
-    flat = v.reshape(-1, v.shape[-1])
-    out = flat.copy()
-    out[:, 1:] = np.take_along_axis(flat, src, axis=1)
-    return out.reshape(v.shape)
 
 
 def _check_maps(maps) -> np.ndarray:

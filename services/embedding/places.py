@@ -135,19 +135,6 @@ class PlaceGrid:
         """FPV class -> cell, ``i // 12`` (the paper's j = i / 12)."""
         return np.asarray(i, dtype=np.int64) // N_HEADINGS
 
-    @staticmethod
-    def fpv_to_lmd_vector(v600) -> np.ndarray:
-        """(..., 600) -> (..., 50): sum the 12 headings of each cell, then L1-normalise.
-
-        A row that sums to zero stays zero.
-        """
-        v = np.asarray(v600, dtype=np.float64)
-        if v.shape[-1] % N_HEADINGS:
-            raise ValueError(f"last axis must be a multiple of {N_HEADINGS}, got {v.shape}")
-        s = v.reshape(*v.shape[:-1], v.shape[-1] // N_HEADINGS, N_HEADINGS).sum(-1)
-        tot = np.abs(s).sum(-1, keepdims=True)
-        return np.divide(s, tot, out=np.zeros_like(s), where=tot > 0)
-
 
 class PoseSample(NamedTuple):
     poses: np.ndarray

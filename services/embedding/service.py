@@ -104,3 +104,8 @@ def main(cfg: MeshConfig, data_dir: str = "data") -> int:
         serve_embedder(svc, embedder)
         wait_for_signal()
     return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve embedding [--data-dir D]`` (services/mesh/table.py)."""
+    return main(cfg, data_dir=args.data_dir)

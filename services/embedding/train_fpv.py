@@ -71,8 +71,6 @@ class Config:
     """held-out images per place class, drawn with another seed"""
     data_dir: str = "data"
     """folder of the cached data sets (.npz)"""
-    models_dir: str = "run/models"
-    """folder of the artefacts: {models_dir}/{workspace}/fpv.pt"""
     noise: bool = False
     """render the training images with the simulator's camera noise"""
     augment: bool = True
@@ -90,6 +88,12 @@ class Config:
     """torch CPU threads"""
     tag: str = ""
     """extra key of the data cache (e.g. a fingerprint of the workspace generator)"""
+
+    @property
+    def models_dir(self) -> str:
+        """where the artefact goes, ``{data_dir}/models/{workspace}/fpv.pt``: the folder the
+        embedding service reads (``lmdpgn serve embedding --data-dir``)"""
+        return f"{self.data_dir}/models"
 
 
 def run_name(config: Config, algo: str = "fpv") -> str:
@@ -156,17 +160,4 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     return metrics
 
 
-def parse_config(argv: list[str] | None = None, cls=Config) -> Config:
-    """A ``Config`` from ``--field value`` arguments (booleans: ``--noise true``)."""
-    p = argparse.ArgumentParser(description=(sys.modules[cls.__module__].__doc__ or "").split("\n")[0] or None)
-    for f in dataclasses.fields(cls):
-        kind = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool}.get(str(f.type), str)
-        if kind is bool:
-            p.add_argument(f"--{f.name.replace('_', '-')}", type=lambda s: s.lower() in ("1", "true", "yes", "on"),
-                           default=f.default)
-        else:
-            p.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default)
-    return cls(**vars(p.parse_args(argv)))
-
-
-__all__ = ["Config", "train", "run_name", "parse_config"]
+__all__ = ["Config", "train", "run_name"]

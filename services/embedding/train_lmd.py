@@ -31,7 +31,6 @@ from services.embedding.dataset import (
 )
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
 from services.embedding.places import FitsFn, PlaceGrid
-from services.embedding.train_fpv import parse_config as _parse
 
 log = logging.getLogger("train_lmd")
 
@@ -64,8 +63,6 @@ class Config:
     """held-out local maps per cell, drawn with another seed"""
     data_dir: str = "data"
     """folder of the cached data sets (.npz)"""
-    models_dir: str = "run/models"
-    """folder of the artefacts: {models_dir}/{workspace}/lmd.pt"""
     noise: bool = False
     """render the training maps with the simulator's SLAM noise (pose jitter, dropout)"""
     augment: bool = True
@@ -90,6 +87,12 @@ class Config:
     """torch CPU threads"""
     tag: str = ""
     """extra key of the data cache (e.g. a fingerprint of the workspace generator)"""
+
+    @property
+    def models_dir(self) -> str:
+        """where the artefact goes, ``{data_dir}/models/{workspace}/lmd.pt``: the folder the
+        embedding service reads (``lmdpgn serve embedding --data-dir``)"""
+        return f"{self.data_dir}/models"
 
     @property
     def region(self) -> ReferenceRegion:
@@ -152,8 +155,3 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     metrics["artefact"] = str(path)
     log.info("held out: lmd_top1=%.4f train_seconds=%.1f -> %s", metrics["lmd_top1"], metrics["train_seconds"], path)
     return metrics
-
-
-def parse_config(argv: list[str] | None = None) -> Config:
-    """A ``Config`` from ``--field value`` arguments (booleans: ``--noise true``)."""
-    return _parse(argv, Config)  # type: ignore[return-value]

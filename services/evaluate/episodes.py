@@ -18,12 +18,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.common import Pose
-from protocol.oracle import (
-    BestActionReply,
-    BestActionRequest,
-    DistanceReply,
-    DistanceRequest,
-)
+from protocol.oracle import BestActionRequest, DistanceRequest
 from protocol.sim import (
     EpisodeState,
     Observations,
@@ -32,7 +27,7 @@ from protocol.sim import (
     StepRequest,
 )
 from services.evaluate.metrics import summarise
-from services.mesh.runtime import call
+from services.mesh.runtime import ask
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
 
@@ -78,7 +73,7 @@ class OraclePlanner:
 
     def act(self, states, obs, index):
         req = BestActionRequest(poses=[s.pose for s in states])
-        reply = call(self.session, keys.ORACLE_BEST_ACTION.key(self.prefix, workspace=self.workspace), req, BestActionReply, timeout=30.0)
+        reply = ask(self.session, keys.ORACLE_BEST_ACTION, req, timeout=30.0, prefix=self.prefix, workspace=self.workspace)
         return reply.actions
 
 
@@ -96,7 +91,7 @@ def _subset(obs: Observations, index: list[int]) -> Observations:
 
 
 def distances(session, workspace: str, poses: list[Pose], prefix: str | None = None) -> list[float | None]:
-    return call(session, keys.ORACLE_DISTANCE.key(prefix, workspace=workspace), DistanceRequest(poses=poses), DistanceReply, timeout=30.0).distances_m
+    return ask(session, keys.ORACLE_DISTANCE, DistanceRequest(poses=poses), timeout=30.0, prefix=prefix, workspace=workspace).distances_m
 
 
 def _tag(name: str) -> str:
@@ -107,9 +102,9 @@ def _tag(name: str) -> str:
 def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
                  prefix: str | None = None, progress=None) -> list[dict]:
     """Run ``episodes`` test episodes; return one record per episode (see metrics.py)."""
-    obs = call(session, keys.SIM_RESET.key(prefix, workspace=workspace),
-               ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe, tag=_tag(planner.name)),
-               Observations, timeout=60.0)
+    obs = ask(session, keys.SIM_RESET,
+              ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe, tag=_tag(planner.name)),
+              timeout=60.0, prefix=prefix, workspace=workspace)
     starts = [s.pose for s in obs.states]
     shortest = distances(session, workspace, starts, prefix)
     final: dict[str, EpisodeState] = {}
@@ -123,8 +118,8 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
             break
         sub = _subset(obs, live)
         actions = planner.act(sub.states, sub, live)
-        obs = call(session, keys.SIM_STEP.key(prefix, workspace=workspace),
-                   StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe), Observations, timeout=60.0)
+        obs = ask(session, keys.SIM_STEP, StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe),
+                  timeout=60.0, prefix=prefix, workspace=workspace)
         for s in obs.states:
             trajectories[s.episode].append(s.pose)
         if progress is not None:

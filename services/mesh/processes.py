@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from services.mesh import table
 from services.mesh.config import MeshConfig, MeshUnreachable, open_session
 from services.mesh.runtime import NoReply, alive
 
@@ -44,12 +45,9 @@ def _running(pid: int) -> bool:
 
 
 def default_services(workspaces: list[str]) -> list[tuple[str, str, list[str]]]:
-    """(process name, service name on the mesh, lmdpgn arguments)."""
-    return [
-        ("sim", "sim", ["serve", "sim", "--workspace", *workspaces]),
-        ("oracle", "oracle", ["serve", "oracle"]),
-        ("embedding", "embedding", ["serve", "embedding"]),
-    ]
+    """(process name, service name on the mesh, lmdpgn arguments) of every service ``up`` starts,
+    from the service table (services/mesh/table.py), in its order."""
+    return [(r.name, r.name, ["serve", r.name, *r.up_args(workspaces)]) for r in table.SERVICES if r.in_up]
 
 
 def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: Path = RUN_DIR,

@@ -76,12 +76,25 @@ def _service_of(key: str, prefix: str | None = None) -> str:
     return rest.split("/", 1)[0] or "?"
 
 
-_SERVE_HINT = {"sim": "sim --workspace NAME", "oracle": "oracle", "embed": "embedding", "teacher": "teacher",
-               "kd": "distill", "student": "student", "eval": "evaluate"}
+def _serve_hint(key: str) -> str:
+    from services.mesh.table import by_segment
+
+    segment = _service_of(key)
+    row = by_segment(segment)
+    return row.serve_hint if row else f"a service for {segment}/"
+
+
+TIMEOUT_PAYLOAD = b"Timeout"
+"""What Zenoh sends as an error reply when a query's time runs out (DESIGN section 10)."""
 
 
 def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type[R], timeout: float = 10.0) -> R:
-    """Send ``request`` to ``key`` and return the first reply, decoded as ``reply_model``."""
+    """Send ``request`` to ``key`` and return the first reply, decoded as ``reply_model``.
+
+    Raises ``RemoteError`` when the service answers an ErrorReply, ``NoReply`` when nothing
+    answers: at once when no queryable matches the key, or when ``timeout`` seconds run out.
+    """
+    t0 = time.monotonic()
     replies = session.get(key, payload=encode(request), timeout=timeout)
     for reply in replies:
         if reply.ok is not None:
@@ -89,10 +102,35 @@ def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type
                 return decode(reply.ok.payload.to_bytes(), reply_model)
             except DecodeError as exc:
                 raise RemoteError(key, ErrorReply(code=ErrorCode.internal, message=f"reply does not decode: {exc.message}", field=exc.field)) from None
-        raise RemoteError(key, decode_error(reply.err.payload.to_bytes()))
-    svc = _service_of(key)
-    hint = _SERVE_HINT.get(svc, svc)
-    raise NoReply(f"no service answered on {key} within {timeout:g} s; is `lmdpgn serve {hint}` running?")
+        payload = reply.err.payload.to_bytes()
+        if payload == TIMEOUT_PAYLOAD:
+            raise NoReply(f"no reply on {key} within {timeout:g} s: the service took the query but did not answer in time")
+        raise RemoteError(key, decode_error(payload))
+    waited = time.monotonic() - t0
+    if waited < 0.5 * timeout:  # an empty answer at once: no queryable matched the key
+        raise NoReply(f"nothing serves {key}; is `{_serve_hint(key)}` running?")
+    raise NoReply(f"no reply on {key} within {timeout:g} s; is `{_serve_hint(key)}` running?")
+
+
+def ask(session: zenoh.Session, endpoint: Endpoint, request: BaseModel, *, timeout: float = 10.0,
+        prefix: str | None = None, **params: str):
+    """``call`` an endpoint by its ``Endpoint``: the key from its template and ``params``, the
+    reply decoded as the endpoint's reply model (checked that ``request`` is its request model)."""
+    if endpoint.kind != "query" or endpoint.reply is None:
+        raise ValueError(f"{endpoint.template} is not a query endpoint")
+    if not isinstance(request, endpoint.request):
+        raise TypeError(f"{endpoint.template} takes {endpoint.request.__name__}, got {type(request).__name__}")
+    return call(session, endpoint.key(prefix, **params), request, endpoint.reply, timeout=timeout)
+
+
+def publish(session: zenoh.Session, endpoint: Endpoint, message: BaseModel, *, prefix: str | None = None,
+            **params: str) -> None:
+    """Put ``message`` on a publish endpoint's key (checked that it is the endpoint's model)."""
+    if endpoint.kind != "publish" or endpoint.reply is None:
+        raise ValueError(f"{endpoint.template} is not a publish endpoint")
+    if not isinstance(message, endpoint.reply):
+        raise TypeError(f"{endpoint.template} carries {endpoint.reply.__name__}, got {type(message).__name__}")
+    session.put(endpoint.key(prefix, **params), encode(message))
 
 
 class Service:
@@ -268,7 +306,7 @@ def health_of(session: zenoh.Session, prefix: str | None = None, timeout: float 
     out: list[HealthReply | tuple[str, str, str]] = []
     for service, instance in alive(session, prefix, timeout=timeout):
         try:
-            out.append(call(session, keys.HEALTH.key(prefix, service=service, instance=instance), HealthRequest(), HealthReply, timeout=timeout))
+            out.append(ask(session, keys.HEALTH, HealthRequest(), timeout=timeout, prefix=prefix, service=service, instance=instance))
         except (NoReply, RemoteError) as exc:
             out.append((service, instance, str(exc)))
     return out

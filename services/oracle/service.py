@@ -21,27 +21,21 @@ from protocol.oracle import (
     RewardReply,
     RewardRequest,
 )
-from protocol.sim import InfoReply, InfoRequest
+from protocol.sim import InfoRequest
 from services.core import geodesic
-from services.core.grid import Workspace, geometry_only
+from services.core.grid import Workspace, from_info
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import (
     NoReply,
     RemoteError,
     Service,
     ServiceError,
-    call,
+    ask,
     wait_for_signal,
 )
 from services.oracle import planner
 
 log = logging.getLogger("lmdpgn.oracle")
-
-
-def workspace_from_info(info: InfoReply) -> Workspace:
-    """A geometry-only Workspace (no colours) from the simulator's facts."""
-    return geometry_only(info.workspace, np.array(info.grid.to_numpy()), info.goal, info.origin, info.resolution_m,
-                         info.start_distance_m, info.kind, info.source)
 
 
 def _poses(items) -> np.ndarray:
@@ -70,12 +64,12 @@ class Oracle:
             if hit is not None:
                 return hit
             try:
-                info = call(self.session, keys.SIM_INFO.key(self.prefix, workspace=workspace), InfoRequest(), InfoReply, timeout=10.0)
+                info = ask(self.session, keys.SIM_INFO, InfoRequest(), timeout=10.0, prefix=self.prefix, workspace=workspace)
             except NoReply:
                 raise ServiceError("not_ready", f"the oracle needs the simulator for {workspace!r}, and none answered; start `lmdpgn serve sim --workspace {workspace}`") from None
             except RemoteError as exc:
                 raise ServiceError("not_found", f"simulator: {exc.error.message}") from None
-            ws = workspace_from_info(info)
+            ws = from_info(info)
             field = geodesic.distance_field(ws, cache_dir=self.cache_dir)
             self.known[workspace] = (ws, field)
             self.on_new_workspace(workspace)
@@ -118,3 +112,8 @@ def main(cfg: MeshConfig) -> int:
         serve_oracle(svc, oracle)
         wait_for_signal()
     return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve oracle`` (services/mesh/table.py)."""
+    return main(cfg)

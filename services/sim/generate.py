@@ -246,10 +246,6 @@ class _Builder:
             if not any(self.door(i, j) for i, j in pairs):
                 raise GenerationError("rooms cannot all be joined by doors")
 
-    def neighbours(self, i: int) -> list[int]:
-        return [j for j in range(len(self.rooms)) if j != i and self.shared(i, j) is not None]
-
-
 def _layout_flat(b: _Builder, inner: Rect) -> None:
     root = b.bsp(inner, min_side=22, max_area=2000, max_side=60)
     b.tree_doors(root)

@@ -41,7 +41,7 @@ over chunks of ``CHUNK_PIXELS`` pixels. Measured (benchmarks/bench_render.py, ap
 64, one core of this machine): about 40 us per 64x64 image and 320-350 us per 224x224 image.
 
 Per-workspace tables are cached by identity of the Workspace and of its arrays: treat the
-arrays as read-only after the first render, or call ``clear_cache()``.
+arrays as read-only after the first render.
 """
 
 from __future__ import annotations
@@ -130,11 +130,6 @@ class Tables:
 
 
 _CACHE: dict[int, tuple[weakref.ref, tuple[int, ...], Tables]] = {}
-
-
-def clear_cache() -> None:
-    """Forget every per-workspace table (needed only after editing a Workspace's arrays)."""
-    _CACHE.clear()
 
 
 def _region_colours(rgb: np.ndarray, region: np.ndarray) -> np.ndarray:

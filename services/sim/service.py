@@ -219,3 +219,10 @@ def main(cfg: MeshConfig, workspaces: list[str]) -> int:
         serve_simulator(svc, Simulator(hosted))
         wait_for_signal()
     return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve sim [--workspace W ...]`` (services/mesh/table.py)."""
+    from services.mesh.table import DEFAULT_WORKSPACES
+
+    return main(cfg, args.workspace or DEFAULT_WORKSPACES)

@@ -13,7 +13,7 @@ from protocol.embedding import (
     LmdEmbedReply,
     LmdEmbedRequest,
 )
-from services.embedding import jobs
+from services.embedding import jobs, train_fpv, train_lmd
 from services.embedding.service import Embedder, serve_embedder
 from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, call
@@ -22,7 +22,7 @@ from services.sim.service import Simulator, host
 from services.sim.workspaces import load_workspace
 
 WS = "apartment"
-TINY = ["--epochs=1", "--per-class=1", "--val-per-class=1", "--threads=1"]
+TINY = dict(epochs=1, per_class=1, val_per_class=1, threads=1)
 
 
 @pytest.fixture
@@ -58,7 +58,9 @@ def test_embedding_without_a_model_is_not_ready_naming_the_train_command(mesh, m
 
 def test_training_through_the_mesh_writes_models_the_service_then_serves(mesh, mesh_cfg):
     session, data_dir = mesh
-    result = jobs.train_embedding(session, WS, mesh_cfg.prefix, str(data_dir), TINY, TINY)
+    fpv = train_fpv.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    lmd = train_lmd.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    result = jobs.train_embedding(session, fpv, lmd, mesh_cfg.prefix)
     for k in ("fpv_top1", "fpv_cell_top1", "lmd_top1", "train_seconds"):
         assert 0.0 <= result[k] <= (1.0 if k != "train_seconds" else 1e6)
     fpv = call(session, keys.EMBED_FPV.key(mesh_cfg.prefix, workspace=WS), FpvEmbedRequest(images=_images("fpv"), k=5), FpvEmbedReply)

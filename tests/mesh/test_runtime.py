@@ -19,6 +19,7 @@ from services.mesh.runtime import (
     Service,
     ServiceError,
     alive,
+    ask,
     call,
     health_of,
     wait_for,
@@ -127,8 +128,15 @@ def test_service_error_carries_its_code(service, client, mesh_cfg):
 
 def test_call_without_a_service_says_what_to_start(client, mesh_cfg):
     key = keys.SIM_STEP.key(mesh_cfg.prefix, workspace="apartment")
-    with pytest.raises(NoReply, match=r"no service answered on .*/sim/apartment/step within 1 s; is `lmdpgn serve sim"):
-        call(client, key, HealthRequest(), HealthReply, timeout=1.0)
+    with pytest.raises(NoReply, match=r"nothing serves .*/sim/apartment/step; is `lmdpgn serve sim --workspace NAME` running"):
+        call(client, key, HealthRequest(), HealthReply, timeout=5.0)
+
+
+def test_ask_takes_the_key_and_the_reply_model_from_the_endpoint(service, client, mesh_cfg):
+    reply = ask(client, keys.ORACLE_DISTANCE, _valid(), timeout=5.0, prefix=mesh_cfg.prefix, workspace="apartment")
+    assert isinstance(reply, DistanceReply) and reply.distances_m == [3.0]
+    with pytest.raises(TypeError, match="takes DistanceRequest"):
+        ask(client, keys.ORACLE_DISTANCE, HealthRequest(), prefix=mesh_cfg.prefix, workspace="apartment")
 
 
 def test_health_counts_requests_and_errors(service, client, mesh_cfg):

@@ -122,7 +122,7 @@ def test_lmd_dataset_is_canonical(tmp_path):
 
 def test_fpv_trainer_end_to_end(tmp_path):
     cfg = train_fpv.Config(workspace="toy", epochs=1, per_class=1, val_per_class=1, image_size=32, width=8,
-                           data_dir=str(tmp_path / "data"), models_dir=str(tmp_path / "models"), rre_k=7)
+                           data_dir=str(tmp_path), rre_k=7)
     m = train_fpv.train(cfg, FakeRender(), GRID, FITS)
     for key in ("fpv_top1", "fpv_cell_top1", "train_seconds"):
         assert 0.0 <= m[key] and np.isfinite(m[key])
@@ -140,7 +140,7 @@ def test_fpv_trainer_end_to_end(tmp_path):
 
 def test_lmd_trainer_end_to_end(tmp_path):
     cfg = train_lmd.Config(workspace="toy", epochs=1, per_class=2, val_per_class=1,
-                           data_dir=str(tmp_path / "data"), models_dir=str(tmp_path / "models"))
+                           data_dir=str(tmp_path))
     m = train_lmd.train(cfg, FakeRender(), GRID, FITS)
     assert 0.0 <= m["lmd_top1"] <= 1.0 and m["train_seconds"] > 0
     art = load_artefact(m["artefact"], "toy", "lmd")
@@ -181,13 +181,6 @@ def test_artefact_errors(tmp_path):
         load_artefact(old, "toy")
     with pytest.raises(ValueError):
         artefacts.save_artefact(tmp_path / "x.pt", model, {"kind": "lmd"})
-
-
-def test_config_parsing():
-    c = train_fpv.parse_config(["--epochs", "3", "--noise", "true", "--workspace", "house", "--lr", "0.01"])
-    assert (c.epochs, c.noise, c.workspace, c.lr) == (3, True, "house", 0.01)
-    lc = train_lmd.parse_config(["--sector-deg", "180", "--augment", "false"])
-    assert lc.region.sector_deg == 180.0 and lc.augment is False
 
 
 def test_vgg16_same_code_path():

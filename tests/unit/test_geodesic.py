@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from services.core import geodesic, motion
-from services.core.grid import FREE, OCCUPIED, ROBOT_RADIUS_M, cell_to_world
+from services.core import geodesic
+from services.core.grid import FREE, OCCUPIED, cell_to_world
 from tests.unit.worlds import from_ascii, make_workspace, rooms_world
 
 S2 = math.sqrt(2.0) * 0.1
@@ -105,15 +105,6 @@ def test_field_equals_bellman_ford_from_the_goal_seeds_in_a_furnished_room():
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     fin = np.isfinite(want)
     np.testing.assert_allclose(got[fin], want[fin], atol=1e-5)
-
-
-def test_inflated_cells_match_the_exact_clearance_of_their_centres():
-    ws = rooms_world()
-    h, w = ws.shape
-    rows, cols = np.mgrid[0:h, 0:w]
-    x, y = cell_to_world(ws, rows.ravel(), cols.ravel())
-    clear = motion.clearance_m(ws, x, y).reshape(h, w)
-    np.testing.assert_array_equal(geodesic.traversable(ws), ws.free & (clear >= ROBOT_RADIUS_M))
 
 
 def test_no_corner_cutting_past_inflated_cells():

@@ -188,10 +188,3 @@ def test_load_map_rejects_a_goal_outside_free_space(tmp_path):
     img[:, [0, -1]] = BLACK
     with pytest.raises(maps.MapError, match="goal"):
         maps.load_map(write_map(tmp_path, img), goal=(0.05, 0.05))
-
-
-def test_point_clearance_is_exact_to_the_nearest_obstacle_square():
-    occ = room_grid(20, 20)
-    ws = as_workspace(occ, (0.0, 0.0))
-    assert maps.point_clearance_m(ws, 1.0, 0.4) == pytest.approx(0.3)
-    assert maps.point_clearance_m(ws, 0.05, 0.05) == 0.0

@@ -9,8 +9,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from services.core import motion
-from services.core.grid import FREE, ROBOT_RADIUS_M
+from services.core import geodesic, motion
+from services.core.grid import FREE, ROBOT_RADIUS_M, cell_to_world
+from services.embedding.places import fits_from_occupancy
+from services.sim import maps
 from tests.unit.worlds import from_ascii
 
 ROOM = from_ascii(
@@ -82,25 +84,37 @@ def test_bumper_never_lets_the_disk_overlap_a_non_free_cell(x, y, psi, actions, 
         pose = new
 
 
-def test_raster_fit_implies_exact_clearance_and_is_at_most_5cm_conservative():
-    rng = np.random.default_rng(1)
-    h, w = ROOM.shape
-    pts = np.column_stack([rng.uniform(-0.2, w * 0.1 + 0.2, 20000), rng.uniform(-0.2, h * 0.1 + 0.2, 20000)])
-    fits = motion.disk_fits(ROOM, pts[:, 0], pts[:, 1])
-    clear = motion.clearance_m(ROOM, pts[:, 0], pts[:, 1])
-    assert (clear[fits] >= ROBOT_RADIUS_M).all()
-    assert fits[clear >= ROBOT_RADIUS_M + 0.05].all()
-    assert not (overlaps_brute(ROOM, pts[fits])).any()
-
-
-def test_clearance_matches_brute_force_distance_to_squares():
+def test_every_clearance_rule_of_the_disk_agrees_with_the_brute_force_distance_to_obstacle_squares():
+    """One truth (distance to the nearest non-free cell square), five rules that must agree:
+    motion.clearance_m and maps.point_clearance_m are exact; motion.disk_fits (the bumper's raster)
+    never lets the disk overlap and is at most 5 cm conservative; places.fits_from_occupancy is
+    exact; geodesic.traversable is free cells whose centres have the robot's clearance."""
     rng = np.random.default_rng(2)
-    pts = np.column_stack([rng.uniform(0.3, 6.3, 500), rng.uniform(0.3, 2.7, 500)])
+    h, w = ROOM.shape
+    pts = np.column_stack([rng.uniform(0.3, 6.3, 4000), rng.uniform(0.3, 2.7, 4000)])
     x, y = pts[:, 0, None], pts[:, 1, None]
     gx = np.maximum(0.0, np.maximum(SQUARES[:, 0] - x, x - SQUARES[:, 2]))
     gy = np.maximum(0.0, np.maximum(SQUARES[:, 1] - y, y - SQUARES[:, 3]))
-    brute = np.minimum(np.hypot(gx, gy).min(axis=1), 0.5)
-    np.testing.assert_allclose(motion.clearance_m(ROOM, pts[:, 0], pts[:, 1]), brute, atol=1e-12)
+    brute = np.hypot(gx, gy).min(axis=1)
+
+    np.testing.assert_allclose(motion.clearance_m(ROOM, pts[:, 0], pts[:, 1]), np.minimum(brute, 0.5), atol=1e-12)
+    scalar = [maps.point_clearance_m(ROOM, float(px), float(py)) for px, py in pts[:300]]
+    np.testing.assert_allclose(scalar, np.minimum(brute[:300], 2.0), atol=1e-9)
+
+    fits = motion.disk_fits(ROOM, pts[:, 0], pts[:, 1])
+    assert (brute[fits] >= ROBOT_RADIUS_M).all() and fits[brute >= ROBOT_RADIUS_M + 0.05].all()
+    assert not overlaps_brute(ROOM, pts[fits]).any()
+    outside = np.array([[-1.0, 1.0], [1.0, -1.0], [w * 0.1 + 1.0, 1.0]])
+    assert not motion.disk_fits(ROOM, outside[:, 0], outside[:, 1]).any()
+
+    exact = fits_from_occupancy(ROOM.free, ROOM.origin, ROOM.resolution, ROBOT_RADIUS_M)
+    np.testing.assert_array_equal(exact(pts[:, 0], pts[:, 1]), brute > ROBOT_RADIUS_M)
+    assert not exact(outside[:, 0], outside[:, 1]).any()
+
+    rows, cols = np.mgrid[0:h, 0:w]
+    cx, cy = cell_to_world(ROOM, rows.ravel(), cols.ravel())
+    centre_clear = motion.clearance_m(ROOM, cx, cy).reshape(h, w)
+    np.testing.assert_array_equal(geodesic.traversable(ROOM), ROOM.free & (centre_clear >= ROBOT_RADIUS_M))
 
 
 def test_safe_action_moves_the_full_half_metre_without_collision():

@@ -55,21 +55,6 @@ def test_fpv_class_layout(x, y, psi):
     assert int(WIDE.fpv_to_cell(i)) == int(WIDE.lmd_class(pose)[0]) == i // 12
 
 
-def test_fpv_to_lmd_vector():
-    v = np.zeros((3, 600))
-    v[0, 5] = 1.0  # cell 0
-    v[0, 12 * 7 + 3] = 3.0  # cell 7
-    v[1, :] = 1.0
-    out = PlaceGrid.fpv_to_lmd_vector(v)
-    assert out.shape == (3, 50)
-    np.testing.assert_allclose(out[0, [0, 7]], [0.25, 0.75])
-    np.testing.assert_allclose(out[1], np.full(50, 1 / 50))
-    np.testing.assert_array_equal(out[2], 0.0)  # an all-zero row stays zero
-    np.testing.assert_allclose(PlaceGrid.fpv_to_lmd_vector(v[0]), out[0])
-    with pytest.raises(ValueError):
-        PlaceGrid.fpv_to_lmd_vector(np.zeros(601))
-
-
 def test_dict_round_trip():
     assert PlaceGrid.from_dict(WIDE.to_dict()) == WIDE
 
@@ -80,15 +65,6 @@ def _world():
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
     free[20:30, 30:40] = False  # exactly cell 23 of the 10 x 5 grid
     return free, fits_from_occupancy(free, (0.0, 0.0), 0.1, 0.18)
-
-
-def test_fits_from_occupancy():
-    free, fits = _world()
-    assert fits(np.array([5.0]), np.array([1.0]))[0]
-    assert not fits(np.array([0.2]), np.array([2.5]))[0]  # 0.1 m from the wall square: too close
-    assert fits(np.array([0.29]), np.array([2.5]))[0]  # 0.19 m from it
-    assert not fits(np.array([3.5]), np.array([2.5]))[0]  # inside the block
-    assert not fits(np.array([-1.0]), np.array([2.5]))[0]  # outside the grid
 
 
 def test_sampler_fills_every_class_with_room():

@@ -1,4 +1,4 @@
-"""Reciprocal-rank embedding (services/embedding/rre.py; DESIGN section 3)."""
+"""Reciprocal-rank embedding (services.core.rre.py; DESIGN section 3)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from services.embedding.rre import ranks, rre
+from services.core.rre import fold_to_cells, ranks, rre
 
 
 def test_worked_example_with_a_tie():
@@ -45,3 +45,18 @@ def test_properties(logits, k):
     for row_v, row_r in zip(v, r):
         order = np.argsort(row_r)
         assert np.all(np.diff(row_v[order]) <= 1e-9)
+
+
+def test_fold_to_cells_sums_the_headings_of_a_cell():
+    v = np.zeros((3, 600))
+    v[0, 5] = 1.0  # cell 0
+    v[0, 12 * 7 + 3] = 3.0  # cell 7
+    v[1, :] = 1.0
+    out = fold_to_cells(v)
+    assert out.shape == (3, 50)
+    np.testing.assert_allclose(out[0, [0, 7]], [0.25, 0.75])
+    np.testing.assert_allclose(out[1], np.full(50, 1 / 50))
+    np.testing.assert_array_equal(out[2], 0.0)  # an all-zero row stays zero
+    np.testing.assert_allclose(fold_to_cells(v[0]), out[0])
+    with pytest.raises(ValueError):
+        fold_to_cells(np.zeros(601))
