@@ -16,6 +16,7 @@ class FpvEmbedReply(Message):
     rre: NDArray = Field(description="float32 (N, 600), L1-normalised reciprocal-rank embedding")
     top1: list[int] = Field(description="most probable place class i = cell*12 + heading bin")
     k: int
+    model: str | None = Field(None, description="run name of the classifier that answered (a teacher records what it was trained on)")
 
 
 class LmdEmbedRequest(Message):
@@ -28,3 +29,4 @@ class LmdEmbedReply(Message):
     rre: NDArray = Field(description="float32 (N, 50), L1-normalised reciprocal-rank embedding over place cells")
     top1: list[int] = Field(description="most probable place cell 0..49")
     k: int
+    model: str | None = Field(None, description="run name of the classifier that answered")

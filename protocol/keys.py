@@ -108,8 +108,8 @@ ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.
 EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply, "first-person images to 600-dim RRE")
 EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the 50-dim LMD RRE")
 
-TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets", planned=True)
-TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher", planned=True)
+TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets")
+TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher")
 
 KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made", planned=True)
 KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged", planned=True)

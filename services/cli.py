@@ -12,7 +12,6 @@ from services.mesh.config import MeshConfig, MeshUnreachable
 from services.mesh.table import DEFAULT_WORKSPACES, SERVICES
 
 
-
 def _mesh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mesh")
     g.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated (env LMDPGN_CONNECT; default tcp/127.0.0.1:7447)")
@@ -126,11 +125,12 @@ def _cmd_sim(a):
 def _cmd_eval(a):
     from tqdm import tqdm
 
-    from services.evaluate.episodes import OraclePlanner, RandomPlanner, evaluate
+    from services.evaluate.episodes import OraclePlanner, RandomPlanner, TeacherPlanner, evaluate
 
     prefix = _cfg(a).prefix
     with _session(a) as session:
-        planner = RandomPlanner(seed=a.seed) if a.planner == "random" else OraclePlanner(session, a.workspace, prefix)
+        planner = {"random": lambda: RandomPlanner(seed=a.seed), "oracle": lambda: OraclePlanner(session, a.workspace, prefix),
+                   "teacher": lambda: TeacherPlanner(session, a.workspace, prefix)}[a.planner]()
         with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
             s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
     lo, hi = s["success_ci95"]
@@ -154,6 +154,20 @@ def _cmd_train(a):
         r = _train_embedding(a, a.workspace, a.data_dir)
         return _report(a, r, f"{a.workspace}: FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f}), "
                        f"LMD top-1 {r['lmd_top1']:.3f}, trained in {r['train_seconds']:.0f} s")
+    if a.what == "teacher":
+        from services.core.configs import config_from_args
+        from services.teacher import jobs, train
+
+        config = config_from_args(train.Config, a, "", workspace=a.workspace, data_dir=a.data_dir)
+        with _session(a) as session:
+            r = jobs.train_teacher(session, config, _cfg(a).prefix, resume=a.resume, show_progress=not a.json)
+        where = ", ".join(f"{k} {v:.0f} s" for k, v in r["time_s"].items())
+        if r["interrupted"]:
+            print(f"lmdpgn: stopped at episode {r['episodes']}; continue with `lmdpgn train teacher --workspace "
+                  f"{a.workspace} --resume`", file=sys.stderr)
+        code = _report(a, r, f"{a.workspace}: {r['episodes']} episodes, {r['transitions']} transitions, {r['centres']} centres, "
+                       f"epsilon {r['epsilon']:.2f}, {r['train_seconds']:.0f} s ({where}) -> {r['model']}")
+        return 3 if r["interrupted"] else code
     raise SystemExit(f"unknown trainer {a.what}")
 
 
@@ -258,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_sim)
 
     s = sub.add_parser("eval", allow_abbrev=False, help="score a planner through the mesh (50 steps, success within 0.25 m)")
-    s.add_argument("--planner", choices=["oracle", "random"], required=True)
+    s.add_argument("--planner", choices=["oracle", "random", "teacher"], required=True,
+                   help="random: uniform over safe actions; oracle: the geodesic upper bound; teacher: NNQL from first-person images")
     s.add_argument("--workspace", required=True)
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
@@ -274,6 +289,17 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--data-dir", default="data", help="data sets (npz) and models/{workspace}/{fpv,lmd}.pt (default data)")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     _trainer_args(t)
+    _mesh_args(t)
+    t = trainers.add_parser("teacher", help="the NNQL teacher of a workspace, through the mesh (sim, embedding, oracle)")
+    t.add_argument("--workspace", required=True, help="the workspace to train on (its embedding model must exist)")
+    t.add_argument("--data-dir", default="data", help="models/{workspace}/teacher.npz, checkpoints/ and runs/ (default data)")
+    t.add_argument("--resume", action="store_true", help="continue from the last checkpoint of this workspace")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    from services.core.configs import add_config_args
+    from services.teacher import train as teacher_train
+
+    add_config_args(t.add_argument_group("NNQL and training (services/teacher/train.py Config)"), teacher_train.Config,
+                    skip=("workspace", "data_dir"))
     _mesh_args(t)
     s.set_defaults(fn=_cmd_train)
 

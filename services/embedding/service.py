@@ -78,13 +78,14 @@ class Embedder:
         art = self.artefact(workspace, "fpv")
         k = req.k or int(art.meta["rre_k"])
         rre, top1 = artefacts.embed_fpv(art.model, image_batch(req.images, "images"), k)
-        return FpvEmbedReply(rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k)
+        return FpvEmbedReply(rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k, model=art.meta.get("run_name"))
 
     def lmd(self, req: LmdEmbedRequest, workspace: str) -> LmdEmbedReply:
         art = self.artefact(workspace, "lmd")
         k = req.k or int(art.meta["rre_k"])
         phi, rre, top1 = artefacts.embed_lmd(art.model, image_batch(req.maps, "maps"), k)
-        return LmdEmbedReply(phi_deg=[float(p) for p in phi], rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k)
+        return LmdEmbedReply(phi_deg=[float(p) for p in phi], rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k,
+                             model=art.meta.get("run_name"))
 
 
 def serve_embedder(svc: Service, embedder: Embedder) -> None:

@@ -14,10 +14,8 @@ other work): held-out cell top-1 87.2 / 88.1 / 87.8 % and 600-class top-1 75.9 /
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
-import sys
 import time
 from dataclasses import dataclass
 

@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from protocol import keys
-from protocol.common import Pose
+from protocol.common import NDArray, Pose
 from protocol.oracle import BestActionRequest, DistanceRequest
 from protocol.sim import (
     EpisodeState,
@@ -26,6 +26,7 @@ from protocol.sim import (
     ResetRequest,
     StepRequest,
 )
+from protocol.teacher import ActRequest
 from services.evaluate.metrics import summarise
 from services.mesh.runtime import ask
 
@@ -75,6 +76,27 @@ class OraclePlanner:
         req = BestActionRequest(poses=[s.pose for s in states])
         reply = ask(self.session, keys.ORACLE_BEST_ACTION, req, timeout=30.0, prefix=self.prefix, workspace=self.workspace)
         return reply.actions
+
+
+@dataclass
+class TeacherPlanner:
+    """The NNQL teacher's greedy safe action from first-person images (``teacher/{ws}/act``)."""
+
+    session: object
+    workspace: str
+    prefix: str | None = None
+    fpv_size: int = 64
+    name: str = "teacher"
+    observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        if self.observe is None:
+            self.observe = ObserveSpec(fpv=True, fpv_size=self.fpv_size, local_map=False)
+
+    def act(self, states, obs, index):
+        safe = np.array([s.safe for s in states], dtype=bool)
+        req = ActRequest(images=obs.fpv, safe=NDArray.of(safe))
+        return ask(self.session, keys.TEACHER_ACT, req, timeout=60.0, prefix=self.prefix, workspace=self.workspace).actions
 
 
 def _subset(obs: Observations, index: list[int]) -> Observations:

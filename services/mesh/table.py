@@ -47,6 +47,7 @@ SERVICES: list[ServiceRow] = [
                up_args=lambda ws: ["--workspace", *ws], hint="sim --workspace NAME"),
     ServiceRow("oracle", "oracle", "services.oracle.service:run", "geodesics, rewards, best actions (training only)"),
     ServiceRow("embedding", "embed", "services.embedding.service:run", "place classifiers: FPV and LMD embeddings"),
+    ServiceRow("teacher", "teacher", "services.teacher.service:run", "NNQL teacher: Q values, ranks, greedy actions"),
 ]
 
 

@@ -1,0 +1,137 @@
+"""The teacher on the mesh: ``teacher/{ws}/ranks`` and ``teacher/{ws}/act``.
+
+A request carries a batch of states, as 600-dim FPV embeddings or as first-person images (the
+teacher then asks ``embed/{ws}/fpv``), and their safe masks (robot frame). The model of a
+workspace is ``{data_dir}/models/{ws}/teacher.npz`` (written by ``lmdpgn train teacher``), read
+on first use and again whenever the file changes, so that a teacher trained while the service
+runs is served without a restart. Wiring only: the logic is nnql.py and ranks.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from protocol import keys
+from protocol.actions import NUM_ACTIONS
+from protocol.common import NDArray
+from protocol.embedding import FpvEmbedRequest
+from protocol.teacher import ActReply, ActRequest, RanksReply, RanksRequest
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+from services.teacher.nnql import NNQL, NNQLError
+from services.teacher.ranks import best_safe_action, rank_targets, safe_ranks
+from services.teacher.train import teacher_path
+
+log = logging.getLogger("lmdpgn.teacher")
+
+MAX_BATCH = 4096
+"""states per request"""
+
+
+class Teacher:
+    def __init__(self, session, data_dir: str | Path = "data", prefix: str | None = None):
+        self.session = session
+        self.data_dir = Path(data_dir)
+        self.prefix = prefix
+        self._loaded: dict[str, tuple[float, NNQL, dict]] = {}
+        self._lock = threading.Lock()
+        self.on_new_workspace = lambda name: None
+
+    def model(self, workspace: str) -> tuple[NNQL, dict]:
+        path = teacher_path(self.data_dir, workspace)
+        with self._lock:
+            try:
+                mtime = path.stat().st_mtime
+            except FileNotFoundError:
+                raise ServiceError("not_ready", f"no teacher for {workspace!r} yet: run "
+                                   f"`lmdpgn train teacher --workspace {workspace}`") from None
+            hit = self._loaded.get(workspace)
+            if hit is not None and hit[0] == mtime:
+                return hit[1], hit[2]
+            try:
+                nnql, meta = NNQL.load(path)
+            except NNQLError as exc:
+                log.warning("cannot load %s: %s", path, exc)
+                raise ServiceError("not_ready", f"the teacher of {workspace!r} cannot be read; retrain it with "
+                                   f"`lmdpgn train teacher --workspace {workspace}`") from None
+            first = workspace not in self._loaded
+            self._loaded[workspace] = (mtime, nnql, meta)
+            log.info("loaded %s: %d centres, %s episodes", path, nnql.n_centres, meta.get("episodes"))
+        if first:
+            self.on_new_workspace(workspace)
+        return nnql, meta
+
+    def _states(self, req: RanksRequest, workspace: str, nnql: NNQL, meta: dict) -> tuple[np.ndarray, np.ndarray]:
+        safe = req.safe.to_numpy()
+        if req.safe.dtype != "bool" or safe.ndim != 2 or safe.shape[1] != NUM_ACTIONS or not 1 <= safe.shape[0] <= MAX_BATCH:
+            raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
+                               f"got {req.safe.dtype} {req.safe.shape}", "safe")
+        n = safe.shape[0]
+        if req.states is not None:
+            x = req.states.to_numpy()
+            if req.states.dtype not in ("float32", "float64") or x.shape != (n, nnql.config.dim):
+                raise ServiceError("bad_request", f"states must be float32 ({n}, {nnql.config.dim}) to match safe, "
+                                   f"got {req.states.dtype} {req.states.shape}", "states")
+            if not np.isfinite(x).all():
+                raise ServiceError("bad_request", "states must be finite numbers", "states")
+            return x.astype(np.float32), safe
+        shape = req.images.array.shape if req.images.format == "raw" else [1]
+        if shape[0] != n and not (req.images.format == "raw" and len(shape) == 3 and n == 1):
+            raise ServiceError("bad_request", f"{shape[0]} images but {n} safe masks", "images")
+        try:
+            reply = ask(self.session, keys.EMBED_FPV, FpvEmbedRequest(images=req.images), timeout=30.0,
+                        prefix=self.prefix, workspace=workspace)
+        except RemoteError as exc:
+            code = "bad_request" if exc.code.value == "bad_request" else "not_ready"
+            raise ServiceError(code, f"the embedding service refused the images: {exc.error.message}",
+                               f"images.{exc.field}" if exc.field else "images") from None
+        except NoReply:
+            raise ServiceError("not_ready", f"no embedding service answers for {workspace!r}: start "
+                               "`lmdpgn serve embedding`") from None
+        trained_on = meta.get("embedding_model")
+        if trained_on and reply.model and reply.model != trained_on:
+            raise ServiceError("not_ready", f"the teacher of {workspace!r} was trained on embedding {trained_on} but "
+                               f"the embedding service answers with {reply.model}: retrain it with "
+                               f"`lmdpgn train teacher --workspace {workspace}`")
+        return np.array(reply.rre.to_numpy(), dtype=np.float32), safe
+
+    def ranks(self, req: RanksRequest, workspace: str) -> RanksReply:
+        nnql, meta = self.model(workspace)
+        x, safe = self._states(req, workspace, nnql, meta)
+        q = nnql.q_values(x)
+        r = safe_ranks(q, safe)
+        return RanksReply(q=NDArray.of(q.astype(np.float32)), ranks=NDArray.of(r.astype(np.int16)),
+                          targets=NDArray.of(rank_targets(r).astype(np.float32)))
+
+    def act(self, req: ActRequest, workspace: str) -> ActReply:
+        nnql, meta = self.model(workspace)
+        x, safe = self._states(req, workspace, nnql, meta)
+        return ActReply(actions=best_safe_action(nnql.q_values(x), safe).tolist())
+
+
+def serve_teacher(svc: Service, teacher: Teacher) -> None:
+    """Declare the teacher's endpoints (every workspace) on ``svc``."""
+    teacher.on_new_workspace = lambda name: svc.workspaces.append(name)
+    svc.serve(keys.TEACHER_RANKS, teacher.ranks)
+    svc.serve(keys.TEACHER_ACT, teacher.act)
+
+
+def main(cfg: MeshConfig, data_dir: str = "data") -> int:
+    import torch
+
+    torch.set_num_threads(1)  # one request at a time per endpoint; leave a core to the others
+    session = open_session(cfg)
+    teacher = Teacher(session, data_dir, cfg.prefix)
+    with Service(session, "teacher", prefix=cfg.prefix) as svc:
+        serve_teacher(svc, teacher)
+        wait_for_signal()
+    return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve teacher [--data-dir D]`` (services/mesh/table.py)."""
+    return main(cfg, data_dir=args.data_dir)
