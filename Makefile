@@ -42,6 +42,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_embedding.py
+	$(BIN)/python benchmarks/bench_nnql.py
+	$(BIN)/python benchmarks/bench_teacher.py
 
 clean: down
 	rm -rf $(VENV) run build *.egg-info .pytest_cache .hypothesis

@@ -12,6 +12,20 @@ from services.mesh.config import MeshConfig, MeshUnreachable
 from services.mesh.table import DEFAULT_WORKSPACES, SERVICES
 
 
+class UsageError(Exception):
+    """A person's mistake at the command line: one sentence, exit code 2."""
+
+
+def _floats(text: str, n: int, usage: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(usage) from None
+    if len(values) != n:
+        raise UsageError(usage)
+    return values
+
+
 def _mesh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mesh")
     g.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated (env LMDPGN_CONNECT; default tcp/127.0.0.1:7447)")
@@ -171,6 +185,35 @@ def _cmd_train(a):
     raise SystemExit(f"unknown trainer {a.what}")
 
 
+def _cmd_ranks(a):
+    from services.teacher import jobs
+
+    pose = image = None
+    if a.pose:
+        pose = _floats(a.pose, 3, "--pose takes x,y,psi (metres, metres, degrees)")
+    if a.image:
+        import cv2
+
+        buf = cv2.imread(a.image, cv2.IMREAD_COLOR)
+        if buf is None:
+            raise UsageError(f"--image {a.image}: not a readable image file")
+        image = cv2.cvtColor(buf, cv2.COLOR_BGR2RGB)
+    with _session(a) as session:
+        r = jobs.ranks_at(session, a.workspace, _cfg(a).prefix, pose=pose, image=image, seed=a.seed)
+    if a.json:
+        print(json.dumps({k: r[k] for k in ("workspace", "pose", "actions")} | {"oracle_best": r["oracle_best"]}))
+        return 0
+    where = "pose x %.2f m, y %.2f m, psi %.1f deg" % tuple(r["pose"]) if r["pose"] else f"image {a.image}"
+    print(f"teacher ranks on {a.workspace}, {where}" + ("" if r["safe_known"] else " (no pose: every action counted safe)"))
+    print(f"{'action':>6} {'turn':>6} {'safe':>5} {'Q':>8} {'rank':>5} {'target':>7}")
+    for row in r["actions"]:
+        turn = "theta_o" if row["turn_deg"] is None else f"{row['turn_deg']:.0f}"
+        mark = "  <- oracle's best" if r["oracle_best"] == row["action"] else ""
+        print(f"{row['action']:>6} {turn:>6} {'yes' if row['safe'] else 'no':>5} {row['q']:>8.3f} {row['rank'] or '-':>5} "
+              f"{row['target']:>7.3f}{mark}")
+    return 0
+
+
 def _cmd_embed(a):
     from services.embedding import jobs
 
@@ -199,8 +242,14 @@ def _cmd_demo(a):
                 _cmd_train(argparse.Namespace(**{**vars(_defaults("train", "embedding")), **vars(a), "what": "embedding",
                                                 "workspace": ws, "data_dir": "data", "json": False}))
             _cmd_embed(argparse.Namespace(**{**vars(a), "workspace": ws, "places": 200, "noise": False, "json": False}))
+            if _teacher_matches(ws):
+                print(f"{ws}: teacher already in data/models/{ws}/teacher.npz, trained on the current embedding")
+            else:
+                _cmd_train(argparse.Namespace(**{**vars(_defaults("train", "teacher")), **vars(a), "what": "teacher",
+                                                "workspace": ws, "data_dir": "data", "json": False, "resume": False}))
         for ws in workspaces:
-            for planner in ("oracle", "random"):
+            planners = ("oracle", "random") + (("teacher",) if ws in a.train_embedding else ())
+            for planner in planners:
                 _cmd_eval(argparse.Namespace(**{**vars(a), "workspace": ws, "planner": planner, "json": False,
                                                 "step_limit": 50}))
     finally:
@@ -208,6 +257,20 @@ def _cmd_demo(a):
             processes.down()
             print("mesh down")
     return 0
+
+
+def _teacher_matches(workspace: str, data_dir: str = "data") -> bool:
+    """A finished teacher exists and was trained on the FPV embedding that is on disk now."""
+    from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+    from services.teacher.nnql import NNQL, NNQLError
+    from services.teacher.train import teacher_path
+
+    try:
+        _, meta = NNQL.load(teacher_path(data_dir, workspace))
+        fpv = load_artefact(artefact_path(f"{data_dir}/models", workspace, "fpv"), workspace, "fpv")
+    except (NNQLError, ArtefactError):
+        return False
+    return bool(meta.get("finished")) and meta.get("embedding_model") == fpv.meta.get("run_name")
 
 
 def _trainer_args(t: argparse.ArgumentParser) -> None:
@@ -224,7 +287,7 @@ def _defaults(*path: str) -> argparse.Namespace:
     """The parsed defaults of a subcommand (for commands that run others, like the demo)."""
     p = build_parser()
     args = list(path)
-    if path[:2] == ("train", "embedding"):
+    if path[:1] == ("train",):
         args += ["--workspace", "x"]
     return p.parse_args(args)
 
@@ -303,6 +366,16 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_args(t)
     s.set_defaults(fn=_cmd_train)
 
+    s = sub.add_parser("ranks", allow_abbrev=False, help="the teacher's Q values, ranks and targets at one state, asked through the mesh")
+    s.add_argument("--workspace", required=True, help="a workspace the teacher has a model for")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--pose", help="x,y,psi in metres, metres, degrees: the view rendered there by the simulator")
+    g.add_argument("--image", help="a first-person PNG to rank (every action counted safe)")
+    s.add_argument("--seed", type=int, default=0, help="without --pose or --image: seed of the random start (default 0)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_ranks)
+
     s = sub.add_parser("embed", allow_abbrev=False, help="embedding measurements")
     s.add_argument("what", choices=["invariance"])
     s.add_argument("--workspace", required=True)
@@ -332,11 +405,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from services.mesh.runtime import NoReply, RemoteError
+
     try:
         return int(args.fn(args) or 0)
-    except MeshUnreachable as exc:
+    except (MeshUnreachable, UsageError) as exc:
         print(f"lmdpgn: {exc}", file=sys.stderr)
         return 2
+    except RemoteError as exc:  # the service said no: a sentence, not a traceback
+        print(f"lmdpgn: {exc}", file=sys.stderr)
+        return 1 if exc.code.value == "internal" else 2
+    except NoReply as exc:
+        print(f"lmdpgn: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

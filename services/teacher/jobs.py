@@ -106,3 +106,50 @@ def train_teacher(session, config: train.Config, prefix: str | None = None, resu
             signal.signal(sig, handler)
     result["interrupted"] = stop.is_set() and not result["finished"]
     return result
+
+
+def ranks_at(session, workspace: str, prefix: str | None = None, pose: tuple[float, float, float] | None = None,
+             image: np.ndarray | None = None, seed: int = 0, fpv_size: int = 64) -> dict:
+    """``lmdpgn ranks``: the teacher's Q, ranks and targets at one state, asked remotely.
+
+    The state is ``image`` (uint8 (H, W, 3) RGB) if given, else the first-person view at ``pose``
+    (rendered by ``sim/{ws}/render``), else a random start (a one-episode ``sim/{ws}/reset`` with
+    ``seed``). The safe mask comes from the simulator at the pose; with an image and no pose every
+    action counts as safe. The oracle's best action is added when the oracle answers.
+    """
+    from protocol.actions import turn_degrees
+    from protocol.oracle import BestActionRequest
+    from protocol.sim import RenderRequest
+    from protocol.teacher import RanksRequest
+    from services.mesh.runtime import NoReply, RemoteError
+
+    spec = ObserveSpec(fpv=True, fpv_size=fpv_size, local_map=False)
+    safe = None
+    if pose is not None:
+        r = ask(session, keys.SIM_RENDER, RenderRequest(poses=NDArray.of(np.array([pose], dtype=np.float64)), observe=spec),
+                timeout=30.0, prefix=prefix, workspace=workspace)
+        safe = np.array(r.safe.to_numpy(), dtype=bool)
+        fpv = np.array(r.fpv.array.to_numpy())
+    elif image is None:
+        obs = ask(session, keys.SIM_RESET, ResetRequest(count=1, seed=seed, observe=spec, tag="ranks"),
+                  timeout=30.0, prefix=prefix, workspace=workspace)
+        b = batch_of(obs)
+        pose, safe, fpv = tuple(float(v) for v in b.poses[0]), b.safe, b.fpv
+    if image is not None:
+        fpv = np.asarray(image, dtype=np.uint8)[None]
+    if safe is None:
+        safe = np.ones((1, 13), dtype=bool)
+    reply = ask(session, keys.TEACHER_RANKS, RanksRequest(images=Image(format="raw", array=NDArray.of(fpv)), safe=NDArray.of(safe)),
+                timeout=30.0, prefix=prefix, workspace=workspace)
+    q, rk, tg = reply.q.to_numpy()[0], reply.ranks.to_numpy()[0], reply.targets.to_numpy()[0]
+    best = None
+    if pose is not None:
+        try:
+            best = ask(session, keys.ORACLE_BEST_ACTION, BestActionRequest(poses=_poses(np.array([pose]))), timeout=5.0,
+                       prefix=prefix, workspace=workspace).actions[0]
+        except (NoReply, RemoteError):
+            best = None  # the oracle is optional here: training only
+    return {"workspace": workspace, "pose": list(pose) if pose is not None else None,
+            "safe_known": pose is not None, "oracle_best": best,
+            "actions": [{"action": a, "turn_deg": None if a == 0 else turn_degrees(a), "safe": bool(safe[0, a]),
+                         "q": float(q[a]), "rank": int(rk[a]), "target": float(tg[a])} for a in range(13)]}
