@@ -19,9 +19,19 @@ def write_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a written file gets the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def file_version(path: str | os.PathLike) -> tuple[int, int, int]:
+    """What changes whenever ``write_atomic`` replaces a file: inode, mtime in ns, size. A service
+    reloads an artefact when this changes (mtime alone can repeat within one file-time tick)."""
+    st = os.stat(path)
+    return (st.st_ino, st.st_mtime_ns, st.st_size)

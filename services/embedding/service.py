@@ -22,6 +22,7 @@ from protocol.embedding import (
     LmdEmbedReply,
     LmdEmbedRequest,
 )
+from services.core.atomic import file_version
 from services.embedding import artefacts
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
@@ -56,7 +57,7 @@ class Embedder:
         path = artefacts.artefact_path(self.models_dir, workspace, kind)
         with self._lock:
             try:
-                mtime = path.stat().st_mtime
+                mtime = file_version(path)
             except FileNotFoundError:
                 raise ServiceError("not_ready", f"no {kind} model for {workspace!r} at {path}: run "
                                    f"`lmdpgn train embedding --workspace {workspace}`") from None

@@ -20,6 +20,7 @@ from protocol.actions import NUM_ACTIONS
 from protocol.common import NDArray
 from protocol.embedding import FpvEmbedRequest
 from protocol.teacher import ActReply, ActRequest, RanksReply, RanksRequest
+from services.core.atomic import file_version
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
 from services.teacher.nnql import NNQL, NNQLError
@@ -45,7 +46,7 @@ class Teacher:
         path = teacher_path(self.data_dir, workspace)
         with self._lock:
             try:
-                mtime = path.stat().st_mtime
+                mtime = file_version(path)
             except FileNotFoundError:
                 raise ServiceError("not_ready", f"no teacher for {workspace!r} yet: run "
                                    f"`lmdpgn train teacher --workspace {workspace}`") from None
@@ -79,16 +80,17 @@ class Teacher:
             if not np.isfinite(x).all():
                 raise ServiceError("bad_request", "states must be finite numbers", "states")
             return x.astype(np.float32), safe
-        shape = req.images.array.shape if req.images.format == "raw" else [1]
-        if shape[0] != n and not (req.images.format == "raw" and len(shape) == 3 and n == 1):
-            raise ServiceError("bad_request", f"{shape[0]} images but {n} safe masks", "images")
+        shape = req.images.array.shape if req.images.format == "raw" else [1, 0, 0, 3]
+        count = shape[0] if len(shape) == 4 else 1  # a single (H, W, 3) raw image is one image
+        if count != n:
+            raise ServiceError("bad_request", f"{count} images but {n} safe masks", "images")
         try:
             reply = ask(self.session, keys.EMBED_FPV, FpvEmbedRequest(images=req.images), timeout=30.0,
                         prefix=self.prefix, workspace=workspace)
         except RemoteError as exc:
             code = "bad_request" if exc.code.value == "bad_request" else "not_ready"
             raise ServiceError(code, f"the embedding service refused the images: {exc.error.message}",
-                               f"images.{exc.field}" if exc.field else "images") from None
+                               exc.field or "images") from None
         except NoReply:
             raise ServiceError("not_ready", f"no embedding service answers for {workspace!r}: start "
                                "`lmdpgn serve embedding`") from None

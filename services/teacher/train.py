@@ -152,8 +152,11 @@ class TeacherEnv(Protocol):
 
 def planned_episodes(config: Config, free_area_m2: float) -> int:
     """The episodes of a run: ``config.episodes``, else scaled to the free area, in whole rounds."""
-    n = config.episodes or int(np.clip(round(config.episodes_per_m2 * free_area_m2), config.min_episodes, config.max_episodes))
-    return int(math.ceil(n / config.parallel) * config.parallel)
+    if config.episodes:
+        return int(math.ceil(config.episodes / config.parallel) * config.parallel)
+    n = int(np.clip(round(config.episodes_per_m2 * free_area_m2), config.min_episodes, config.max_episodes))
+    rounds = min(math.ceil(n / config.parallel), max(1, config.max_episodes // config.parallel))  # never past max_episodes
+    return int(rounds * config.parallel)
 
 
 def epsilon(config: Config, episodes_done: int, total: int) -> float:
@@ -177,6 +180,9 @@ def epsilon_greedy(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.G
 def run_name(config: Config) -> str:
     return f"{config.workspace}__nnql__{config.seed}__{int(time.time())}"
 
+
+RESUME_MAY_CHANGE = ("checkpoint_s", "data_dir", "threads")
+"""Config fields a resumed run takes from the new command line; the others come from the checkpoint."""
 
 CURVE_FIELDS = ("episodes", "transitions", "epsilon", "return_m", "success_rate", "centres", "td_error", "seconds")
 
@@ -203,6 +209,15 @@ def train(config: Config, env: TeacherEnv, resume: bool = False, stop: threading
         nnql, meta = NNQL.load(config.checkpoint_path)
         if meta.get("workspace") != config.workspace:
             raise NNQLError(f"the checkpoint at {config.checkpoint_path} is of {meta.get('workspace')!r}, not {config.workspace!r}")
+        # A resumed run goes on as the run that was checkpointed: its seed, schedule and NNQL
+        # settings, whatever the new command line says (only where files go and how often
+        # checkpoints are written may change).
+        saved = {k: v for k, v in meta["config"].items() if k not in RESUME_MAY_CHANGE}
+        changed = {k: (getattr(config, k), v) for k, v in saved.items() if getattr(config, k) != v}
+        if changed:
+            log.warning("resuming with the checkpoint's settings, not the command line's: %s",
+                        ", ".join(f"{k} {new!r} -> {old!r}" for k, (new, old) in changed.items()))
+            config = dataclasses.replace(config, **saved)
         done_episodes, transitions, total = int(meta["episodes"]), int(meta["transitions"]), int(meta["planned_episodes"])
         rng.bit_generator.state = meta["rng_state"]
         name, times, seconds_before = meta["run_name"], dict(meta["time_s"]), float(meta["train_seconds"])
@@ -224,6 +239,12 @@ def train(config: Config, env: TeacherEnv, resume: bool = False, stop: threading
     t_start = time.monotonic()
     last_checkpoint = t_start
     new_curve = not (resume and curve_path.is_file())
+    if not new_curve:  # rows written after the checkpoint (a killed run) are redone: drop them
+        with open(curve_path, newline="") as fh:
+            kept = [r for r in csv.reader(fh)]
+        kept = kept[:1] + [r for r in kept[1:] if r and int(r[0]) <= done_episodes]
+        with open(curve_path, "w", newline="") as fh:
+            csv.writer(fh).writerows(kept)
     with open(curve_path, "w" if new_curve else "a", newline="") as fh:
         writer = csv.writer(fh)
         if new_curve:
