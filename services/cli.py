@@ -26,6 +26,20 @@ def _floats(text: str, n: int, usage: str) -> tuple[float, ...]:
     return values
 
 
+def _planner(text: str) -> str:
+    from protocol.keys import check_param
+
+    if text in ("random", "oracle", "teacher"):
+        return text
+    if text.startswith("student:"):
+        try:
+            check_param("name", text.split(":", 1)[1])
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: choose random, oracle, teacher or student:NAME")
+
+
 def _mesh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mesh")
     g.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated (env LMDPGN_CONNECT; default tcp/127.0.0.1:7447)")
@@ -139,12 +153,15 @@ def _cmd_sim(a):
 def _cmd_eval(a):
     from tqdm import tqdm
 
-    from services.evaluate.episodes import OraclePlanner, RandomPlanner, TeacherPlanner, evaluate
+    from services.evaluate.episodes import OraclePlanner, RandomPlanner, StudentPlanner, TeacherPlanner, evaluate
 
     prefix = _cfg(a).prefix
     with _session(a) as session:
-        planner = {"random": lambda: RandomPlanner(seed=a.seed), "oracle": lambda: OraclePlanner(session, a.workspace, prefix),
-                   "teacher": lambda: TeacherPlanner(session, a.workspace, prefix)}[a.planner]()
+        if a.planner.startswith("student:"):
+            planner = StudentPlanner(session, a.workspace, a.planner.split(":", 1)[1], prefix)
+        else:
+            planner = {"random": lambda: RandomPlanner(seed=a.seed), "oracle": lambda: OraclePlanner(session, a.workspace, prefix),
+                       "teacher": lambda: TeacherPlanner(session, a.workspace, prefix)}[a.planner]()
         with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
             s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
     lo, hi = s["success_ci95"]
@@ -182,7 +199,32 @@ def _cmd_train(a):
         code = _report(a, r, f"{a.workspace}: {r['episodes']} episodes, {r['transitions']} transitions, {r['centres']} centres, "
                        f"epsilon {r['epsilon']:.2f}, {r['train_seconds']:.0f} s ({where}) -> {r['model']}")
         return 3 if r["interrupted"] else code
+    if a.what == "student":
+        from services.core.configs import config_from_args
+        from services.student import jobs, train
+
+        config = config_from_args(train.Config, a, "", workspace=a.workspace, data_dir=a.data_dir, name=a.name, raw=a.raw)
+        with _session(a) as session:
+            r = jobs.train_student(session, config, _cfg(a).prefix)
+        return _report(a, r, f"{a.workspace}: student {r['name']} on {r['samples']} {'raw' if r['raw'] else 'merged'} samples "
+                       f"(of {r['raw_samples']} raw), held-out KL {r['val_kl']:.3f}, agrees with the teacher's best "
+                       f"{100 * r['val_agreement']:.1f}%, {r['train_seconds']:.0f} s -> {r['model']}")
     raise SystemExit(f"unknown trainer {a.what}")
+
+
+def _cmd_distill(a):
+    from services.core.configs import config_from_args
+    from services.distill import collect, rollouts
+
+    config = config_from_args(rollouts.Config, a, "", workspace=a.workspace, data_dir=a.data_dir)
+    with _session(a) as session:
+        r = collect.run_collection(session, config, _cfg(a).prefix, show_progress=not a.json)
+    if r["interrupted"]:
+        print(f"lmdpgn: stopped after {r['episodes']} episodes; run the same command again to go on", file=sys.stderr)
+    code = _report(a, {k: r[k] for k in ("workspace", "raw_samples", "merged_samples", "teacher_queries", "seconds", "episodes", "path")},
+                   f"{a.workspace}: {r['raw_samples']} raw samples, {r['merged_samples']} merged, {r['teacher_queries']} teacher "
+                   f"queries, {r['episodes']} episodes, {r['seconds']:.0f} s -> {r['path']}")
+    return 3 if r["interrupted"] else code
 
 
 def _cmd_ranks(a):
@@ -304,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", allow_abbrev=False, help="run one service")
     s.add_argument("service", choices=[r.name for r in SERVICES], help="; ".join(f"{r.name}: {r.doc}" for r in SERVICES))
     s.add_argument("--workspace", nargs="+", help=f"sim: workspaces to host, names or workspace YAML files (default {' '.join(DEFAULT_WORKSPACES)})")
-    s.add_argument("--data-dir", default="data", help="embedding, teacher: the folder whose models/ they serve (default data)")
+    s.add_argument("--data-dir", default="data", help="embedding, teacher, distill, student: the folder whose models/ or kd/ they serve (default data)")
+    s.add_argument("--name", default="mlp", help="student: its name on the mesh, student/{name}/{ws}/act (default mlp)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_serve)
 
@@ -335,8 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_sim)
 
     s = sub.add_parser("eval", allow_abbrev=False, help="score a planner through the mesh (50 steps, success within 0.25 m)")
-    s.add_argument("--planner", choices=["oracle", "random", "teacher"], required=True,
-                   help="random: uniform over safe actions; oracle: the geodesic upper bound; teacher: NNQL from first-person images")
+    s.add_argument("--planner", type=_planner, required=True,
+                   help="random: uniform over safe actions; oracle: the geodesic upper bound; teacher: NNQL from first-person "
+                        "images; student:NAME: any student that answers student/NAME/{ws}/act, ours (mlp) or a foreign one")
     s.add_argument("--workspace", required=True)
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
@@ -353,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--json", action="store_true", help="print one JSON object")
     _trainer_args(t)
     _mesh_args(t)
-    t = trainers.add_parser("teacher", help="the NNQL teacher of a workspace, through the mesh (sim, embedding, oracle)")
+    t = trainers.add_parser("teacher", allow_abbrev=False, help="the NNQL teacher of a workspace, through the mesh (sim, embedding, oracle)")
     t.add_argument("--workspace", required=True, help="the workspace to train on (its embedding model must exist)")
     t.add_argument("--data-dir", default="data", help="models/{workspace}/teacher.npz, checkpoints/ and runs/ (default data)")
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint of this workspace")
@@ -364,7 +408,29 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(t.add_argument_group("NNQL and training (services/teacher/train.py Config)"), teacher_train.Config,
                     skip=("workspace", "data_dir"))
     _mesh_args(t)
+    t = trainers.add_parser("student", allow_abbrev=False, help="a student MLP from the distillation data set (kd/{ws}/dataset)")
+    t.add_argument("--workspace", required=True, help="the workspace whose data set to learn")
+    t.add_argument("--name", default="mlp", help="the student's name on the mesh (default mlp)")
+    t.add_argument("--raw", action="store_true", help="train on every raw sample, without merging")
+    t.add_argument("--data-dir", default="data", help="models/{workspace}/student-{name}.pt and runs/ (default data)")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    from services.student import train as student_train
+
+    add_config_args(t.add_argument_group("student training (services/student/train.py Config)"), student_train.Config,
+                    skip=("workspace", "data_dir", "name", "raw"))
+    _mesh_args(t)
     s.set_defaults(fn=_cmd_train)
+
+    s = sub.add_parser("distill", allow_abbrev=False, help="collect distillation samples: teacher ranks and local map descriptors")
+    s.add_argument("--workspace", required=True, help="the workspace to collect in (sim, teacher and embedding on the mesh)")
+    s.add_argument("--data-dir", default="data", help="kd/{workspace}/samples.npz goes here (default data)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    from services.distill import rollouts as distill_rollouts
+
+    add_config_args(s.add_argument_group("collection (services/distill/rollouts.py Config)"), distill_rollouts.Config,
+                    skip=("workspace", "data_dir"))
+    _mesh_args(s)
+    s.set_defaults(fn=_cmd_distill)
 
     s = sub.add_parser("ranks", allow_abbrev=False, help="the teacher's Q values, ranks and targets at one state, asked through the mesh")
     s.add_argument("--workspace", required=True, help="a workspace the teacher has a model for")

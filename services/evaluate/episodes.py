@@ -26,6 +26,7 @@ from protocol.sim import (
     ResetRequest,
     StepRequest,
 )
+from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
 from services.evaluate.metrics import summarise
 from services.mesh.runtime import ask
@@ -97,6 +98,30 @@ class TeacherPlanner:
         safe = np.array([s.safe for s in states], dtype=bool)
         req = ActRequest(images=obs.fpv, safe=NDArray.of(safe))
         return ask(self.session, keys.TEACHER_ACT, req, timeout=60.0, prefix=self.prefix, workspace=self.workspace).actions
+
+
+@dataclass
+class StudentPlanner:
+    """Any student that answers ``student/{name}/{ws}/act`` (ours or a foreign one), from local maps."""
+
+    session: object
+    workspace: str
+    student: str = "mlp"
+    prefix: str | None = None
+    local_map_size: int = 51
+    name: str = ""
+    observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        self.name = self.name or f"student:{self.student}"
+        if self.observe is None:
+            self.observe = ObserveSpec(fpv=False, local_map=True, local_map_size=self.local_map_size)
+
+    def act(self, states, obs, index):
+        safe = np.array([s.safe for s in states], dtype=bool)
+        req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe))
+        return ask(self.session, keys.STUDENT_ACT, req, timeout=60.0, prefix=self.prefix, name=self.student,
+                   workspace=self.workspace).actions
 
 
 def _subset(obs: Observations, index: list[int]) -> Observations:

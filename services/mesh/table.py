@@ -48,6 +48,9 @@ SERVICES: list[ServiceRow] = [
     ServiceRow("oracle", "oracle", "services.oracle.service:run", "geodesics, rewards, best actions (training only)"),
     ServiceRow("embedding", "embed", "services.embedding.service:run", "place classifiers: FPV and LMD embeddings"),
     ServiceRow("teacher", "teacher", "services.teacher.service:run", "NNQL teacher: Q values, ranks, greedy actions"),
+    ServiceRow("distill", "kd", "services.distill.service:run", "transfer module: the distillation data set"),
+    ServiceRow("student", "student", "services.student.service:run", "a student MLP on local map descriptors",
+               up_args=lambda ws: ["--name", "mlp"], hint="student --name NAME"),
 ]
 
 

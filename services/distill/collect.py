@@ -1,0 +1,122 @@
+"""The transfer module's rollouts on the mesh: a ``KdEnv`` (rollouts.py) backed by
+``sim/{ws}/reset`` and ``step``, ``teacher/{ws}/ranks`` and ``embed/{ws}/lmd``, and the
+``lmdpgn distill`` job around it, which publishes every round on ``kd/{ws}/samples``.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import keys
+from protocol.common import Image, NDArray
+from protocol.distill import KdSample
+from protocol.embedding import LmdEmbedRequest
+from protocol.sim import ObserveSpec, ResetRequest, StepRequest
+from protocol.teacher import RanksRequest
+from services.distill import rollouts
+from services.distill.rollouts import Batch
+from services.mesh.runtime import NoReply, RemoteError, ask, publish
+
+log = logging.getLogger("lmdpgn.distill")
+
+TAG = "kd"
+BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0)
+"""waits before redoing a round whose service was lost: about a minute in all, then give up"""
+
+
+def _raw(a: np.ndarray) -> Image:
+    return Image(format="raw", array=NDArray.of(np.ascontiguousarray(a)))
+
+
+@dataclass
+class MeshKdEnv:
+    session: object
+    workspace: str
+    config: rollouts.Config
+    prefix: str | None = None
+    timeout: float = 60.0
+
+    def _ask(self, endpoint, request):
+        return ask(self.session, endpoint, request, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+
+    def _batch(self, obs) -> Batch:
+        s = obs.states
+        return Batch(ids=[e.episode for e in s], steps=np.array([e.step for e in s], dtype=np.int64),
+                     safe=np.array([e.safe for e in s], dtype=bool).reshape(-1, 13),
+                     done=np.array([e.done for e in s], dtype=bool),
+                     fpv=np.array(obs.fpv.array.to_numpy()), local_map=np.array(obs.local_map.array.to_numpy()))
+
+    @property
+    def _spec(self) -> ObserveSpec:
+        return ObserveSpec(fpv=True, fpv_size=self.config.fpv_size, local_map=True, local_map_size=self.config.local_map_size)
+
+    def reset(self, n, seed, step_limit) -> Batch:
+        return self._batch(self._ask(keys.SIM_RESET, ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec, tag=TAG)))
+
+    def step(self, ids, actions) -> Batch:
+        return self._batch(self._ask(keys.SIM_STEP, StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec)))
+
+    def ranks(self, fpv, safe):
+        r = self._ask(keys.TEACHER_RANKS, RanksRequest(images=_raw(fpv), safe=NDArray.of(np.asarray(safe, dtype=bool))))
+        return r.q.to_numpy(), r.targets.to_numpy()
+
+    def lmd(self, maps):
+        r = self._ask(keys.EMBED_LMD, LmdEmbedRequest(maps=_raw(maps)))
+        return np.asarray(r.phi_deg, dtype=np.float64), r.rre.to_numpy()
+
+
+def kd_sample(workspace: str, s: tuple, merged: int = 1) -> KdSample:
+    """The wire form of a sample ``(episode, step, lmd, phi, target, safe)`` (canonical frame)."""
+    from protocol.actions import shift_steps
+
+    episode, step, lmd, phi, target, safe = s
+    return KdSample(workspace=workspace, episode=episode, step=int(step), lmd=NDArray.of(np.asarray(lmd, dtype=np.float32)),
+                    phi_deg=float(phi), shift=int(shift_steps(phi)), target=NDArray.of(np.asarray(target, dtype=np.float32)),
+                    safe=NDArray.of(np.asarray(safe, dtype=bool)), merged=int(merged))
+
+
+def on_lost(exc: Exception, attempt: int) -> float:
+    """A round failed: wait and redo it while a service may come back, else give up."""
+    if isinstance(exc, RemoteError) and exc.code.value not in ("not_found", "not_ready"):
+        raise exc  # a refusal that waiting will not change
+    if not isinstance(exc, (NoReply, RemoteError)) or attempt > len(BACKOFF_S):
+        raise exc
+    wait = BACKOFF_S[attempt - 1]
+    log.warning("lost a service (%s); redoing the round in %.1f s (attempt %d of %d)", exc, wait, attempt, len(BACKOFF_S))
+    return wait
+
+
+def run_collection(session, config: rollouts.Config, prefix: str | None = None, show_progress: bool = True) -> dict:
+    """``lmdpgn distill``: collect with a progress bar, publish each round, stop cleanly on SIGTERM."""
+    from tqdm import tqdm
+
+    env = MeshKdEnv(session, config.workspace, config, prefix)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def send(samples: list[tuple]) -> None:
+        for s in samples:
+            publish(session, keys.KD_SAMPLES, kd_sample(config.workspace, s), prefix=prefix, workspace=config.workspace)
+
+    try:
+        with tqdm(total=config.episodes, desc=f"distill {config.workspace}", unit="ep", disable=not show_progress or None) as bar:
+            def progress(n: int, row: dict) -> None:
+                bar.update(n)
+                bar.set_postfix(samples=row["samples"], queries=row["queries"], refresh=False)
+
+            result = rollouts.collect(config, env, publish=send, stop=stop, progress=progress, on_lost=on_lost)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    from services.distill.merge import merge
+    from services.distill.store import KdStore
+
+    a = KdStore.open(config.data_dir, config.workspace).arrays()
+    result["merged_samples"] = int(len(merge(a["lmd"], a["target"], a["safe"]).merged)) if len(a["step"]) else 0
+    result["interrupted"] = stop.is_set() and not result["finished"]
+    return result

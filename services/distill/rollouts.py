@@ -1,0 +1,169 @@
+"""Collect distillation samples: roll out the teacher, ask it for ranks at every visited state, and
+pair each target with the local map's descriptor in its canonical frame (DESIGN section 7).
+
+The algorithm takes its world as plain callables (a ``KdEnv``); ``collect.py`` backs them by the
+mesh (``sim/{ws}/reset`` and ``step``, ``teacher/{ws}/ranks``, ``embed/{ws}/lmd``), tests by
+in-process objects. It imports neither the teacher nor the student.
+
+Episodes
+--------
+Rounds of ``parallel`` episodes from the simulator's seeded random starts (round r resets with
+seed ``seed * 1_000_003 + r`` and tag ``kd``), at most ``step_limit`` steps. At every state the
+teacher's ranks give the target and its greedy action; with probability ``epsilon`` a uniform
+safe action is taken instead, so that the data also covers states just off the teacher's path.
+
+Samples and restarts
+--------------------
+A sample's id is ``{episode}/{step}``. A round's samples are added to the store, the store is
+written atomically, and only then are they published: a round cut short (a service lost) is
+redone from its reset, whose episodes are the same, so that no id is lost and none repeated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from services.distill.frames import to_canonical
+from services.distill.store import KdStore, store_path
+
+log = logging.getLogger("lmdpgn.distill")
+
+
+@dataclass
+class Config:
+    workspace: str = "apartment"
+    """the workspace to collect in (its simulator, teacher and embedding must be on the mesh)"""
+    seed: int = 0
+    """seed of the episode starts and of the epsilon draws"""
+    episodes: int = 1024
+    """episodes to roll out in all (a resumed collection counts those already done)"""
+    parallel: int = 64
+    """episodes stepped together, one mesh call per step for all of them"""
+    step_limit: int = 30
+    """steps per collection episode"""
+    epsilon: float = 0.1
+    """probability of a uniform safe action instead of the teacher's greedy one"""
+    fpv_size: int = 64
+    """first-person image side for the teacher, pixels"""
+    local_map_size: int = 51
+    """local map side for the embedding, pixels (51 = 0.1 m per pixel)"""
+    data_dir: str = "data"
+    """the data set goes to {data_dir}/kd/{workspace}/samples.npz"""
+
+    @property
+    def path(self) -> Path:
+        return store_path(self.data_dir, self.workspace)
+
+
+class Batch(NamedTuple):
+    ids: list[str]
+    steps: np.ndarray
+    """int64 (N,) steps taken so far"""
+    safe: np.ndarray
+    """bool (N, 13), robot frame"""
+    done: np.ndarray
+    fpv: np.ndarray
+    local_map: np.ndarray
+
+
+class KdEnv(Protocol):
+    def reset(self, n: int, seed: int, step_limit: int) -> Batch: ...
+    def step(self, ids: list[str], actions: np.ndarray) -> Batch: ...
+    def ranks(self, fpv: np.ndarray, safe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q float (N, 13), targets float (N, 13)), robot frame"""
+    def lmd(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(phi_deg (N,), descriptor float (N, 50))"""
+
+
+def greedy_or_random(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
+    """The best safe action by Q (ties: lowest index), or with probability eps a uniform safe one."""
+    masked = np.where(safe, q, -np.inf)
+    greedy = np.where(safe.any(axis=1), np.argmax(masked, axis=1), 0)
+    u = rng.random(q.shape) * safe
+    random_safe = np.where(safe.any(axis=1), np.argmax(u, axis=1), 0)
+    return np.where(rng.random(len(q)) < eps, random_safe, greedy).astype(np.int64)
+
+
+def collect_round(config: Config, env: KdEnv, round_index: int) -> tuple[list[tuple], int]:
+    """One round: ``(samples, teacher_queries)``, a sample ``(episode, step, lmd, phi, target, safe)``
+    in the canonical frame. Raises whatever the env raises (the caller redoes the round)."""
+    rng = np.random.default_rng([config.seed, round_index, 7])
+    b = env.reset(config.parallel, config.seed * 1_000_003 + round_index, config.step_limit)
+    out: list[tuple] = []
+    queries = 0
+    ids = np.array(b.ids)
+    cur = b
+    live = np.flatnonzero(~b.done)
+    for _ in range(config.step_limit):
+        if live.size == 0:
+            break
+        q, targets = env.ranks(cur.fpv, cur.safe)
+        phi, desc = env.lmd(cur.local_map)
+        queries += len(cur.ids)
+        t_can, s_can, _ = to_canonical(targets, cur.safe, phi)
+        for j in range(len(cur.ids)):
+            if cur.safe[j].any():  # a state with no safe action teaches nothing
+                out.append((cur.ids[j], int(cur.steps[j]), desc[j], float(phi[j]), t_can[j], s_can[j]))
+        actions = greedy_or_random(np.asarray(q), cur.safe, config.epsilon, rng)
+        nb = env.step(list(ids[live]), actions)
+        keep = ~nb.done
+        live = live[keep]
+        cur = Batch(ids=[i for i, k in zip(nb.ids, keep) if k], steps=nb.steps[keep], safe=nb.safe[keep],
+                    done=nb.done[keep], fpv=nb.fpv[keep], local_map=nb.local_map[keep])
+    return out, queries
+
+
+def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] | None = None,
+            stop: threading.Event | None = None, progress: Callable[[int, dict], None] | None = None,
+            on_lost: Callable[[Exception, int], float] | None = None) -> dict:
+    """Collect until ``config.episodes`` episodes are done (resuming the store's rounds).
+
+    ``publish(samples)`` is called with each round's new samples after the store is written;
+    ``on_lost(exc, attempt)`` decides what to do when a round fails: it returns the seconds to wait
+    before redoing the round, or raises to give up (the store keeps every finished round).
+    """
+    stop = stop or threading.Event()
+    store = KdStore.open(config.data_dir, config.workspace)
+    rounds_total = -(-config.episodes // config.parallel)
+    done = int(store.meta.get("rounds", 0))
+    queries = int(store.meta.get("teacher_queries", 0))
+    t0 = time.monotonic()
+    log.info("collecting %s: rounds %d..%d of %d episodes, %d samples already", config.workspace, done, rounds_total,
+             config.parallel, len(store))
+    while done < rounds_total and not stop.is_set():
+        attempt = 0
+        while True:
+            try:
+                samples, q = collect_round(config, env, done)
+                break
+            except Exception as exc:
+                if on_lost is None:
+                    raise
+                attempt += 1
+                wait = on_lost(exc, attempt)
+                if stop.wait(wait):
+                    break
+        if stop.is_set():
+            break
+        new = [s for s in samples if store.add(*s)]
+        queries += q
+        done += 1
+        store.meta.update({"rounds": done, "teacher_queries": queries, "episodes": done * config.parallel,
+                           "config": dataclasses.asdict(config)})
+        store.save(config.path)
+        if publish is not None and new:
+            publish(new)
+        if progress is not None:
+            progress(config.parallel, {"samples": len(store), "new": len(new), "queries": queries})
+    return {"workspace": config.workspace, "raw_samples": len(store), "teacher_queries": queries,
+            "episodes": done * config.parallel, "seconds": time.monotonic() - t0, "path": str(config.path),
+            "finished": done >= rounds_total}

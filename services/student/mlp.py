@@ -1,0 +1,57 @@
+"""The student MLP (DESIGN section 7): 50 -> 2048 -> 1024 -> 13, ReLU, softmax; KL loss.
+
+Inputs are local map descriptors (the 50-dim reciprocal-rank embedding over place cells); outputs
+are probabilities over the 13 actions in the canonical frame of the local map (theta_o and the
+12 subgoals at 0.5 m, 30 degrees apart from the canonical axis).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+
+def build_mlp(d_in: int = 50, hidden: tuple[int, ...] = (2048, 1024), n_out: int = 13) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    prev = d_in
+    for h in hidden:
+        layers += [nn.Linear(prev, h), nn.ReLU()]
+        prev = h
+    layers.append(nn.Linear(prev, n_out))
+    return nn.Sequential(*layers)
+
+
+def kl_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean KL(target || softmax(logits)) over the batch, in nats; 0 where the student equals the target.
+
+    ``target`` rows sum to 1 (zeros allowed: 0 log 0 = 0). ``weight`` (N,) weighs the rows.
+    """
+    logp = torch.log_softmax(logits, dim=-1)
+    t = target.clamp_min(0)
+    t_log_t = torch.where(t > 0, t * torch.log(t.clamp_min(1e-30)), torch.zeros_like(t))
+    per_row = (t_log_t - t * logp).sum(-1)
+    if weight is None:
+        return per_row.mean()
+    return (per_row * weight).sum() / weight.sum().clamp_min(1e-12)
+
+
+@torch.no_grad()
+def canonical_probs(model: nn.Module, descriptors: np.ndarray, batch: int = 4096) -> np.ndarray:
+    """float32 (N, 13) probabilities over canonical actions for descriptors (N, D)."""
+    model.eval()
+    x = torch.as_tensor(np.asarray(descriptors, dtype=np.float32))
+    out = [torch.softmax(model(x[i:i + batch]), dim=-1) for i in range(0, len(x), batch)]
+    return (torch.cat(out) if out else torch.zeros((0, 13))).numpy().astype(np.float32)
+
+
+def act(probs_robot: np.ndarray, safe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(actions int64 (N,), probabilities renormalised over the safe actions), robot frame.
+
+    Ties go to the lowest index; a row with no safe action answers 0 and all-zero probabilities.
+    """
+    p = np.where(safe, probs_robot, 0.0).astype(np.float64)
+    tot = p.sum(axis=1, keepdims=True)
+    p = np.divide(p, tot, out=np.zeros_like(p), where=tot > 0)
+    masked = np.where(safe, p, -1.0)
+    return np.where(safe.any(axis=1), np.argmax(masked, axis=1), 0).astype(np.int64), p.astype(np.float32)

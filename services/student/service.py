@@ -1,0 +1,107 @@
+"""A student on the mesh: ``student/{name}/{ws}/act``, local maps and safe masks to actions.
+
+local map -> ``embed/{ws}/lmd`` (phi and the 50-dim descriptor) -> MLP -> probabilities over the
+canonical actions -> back to the robot's frame by phi (protocol/actions.py) -> safe mask -> argmax.
+The model of a workspace is ``{data_dir}/models/{ws}/student-{name}.pt`` (``lmdpgn train
+student``), read on first use and again whenever the file changes, so that a student trained
+while the service runs is served without a restart. Wiring only: the logic is mlp.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from protocol import keys
+from protocol.actions import NUM_ACTIONS, canonical_to_robot_actions
+from protocol.common import NDArray
+from protocol.embedding import LmdEmbedRequest
+from protocol.student import StudentActReply, StudentActRequest
+from services.core.atomic import file_version
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+from services.student.mlp import act, canonical_probs
+from services.student.train import StudentError, load_student, student_path
+
+log = logging.getLogger("lmdpgn.student")
+
+MAX_BATCH = 4096
+
+
+class Student:
+    def __init__(self, session, name: str, data_dir: str | Path = "data", prefix: str | None = None):
+        self.session = session
+        self.name = name
+        self.data_dir = Path(data_dir)
+        self.prefix = prefix
+        self._loaded: dict[str, tuple[float, object, dict]] = {}
+        self._lock = threading.Lock()
+        self.on_new_workspace = lambda ws: None
+
+    def model(self, workspace: str):
+        path = student_path(self.data_dir, workspace, self.name)
+        with self._lock:
+            try:
+                mtime = file_version(path)
+            except FileNotFoundError:
+                raise ServiceError("not_ready", f"student {self.name!r} has no model for {workspace!r} yet: run "
+                                   f"`lmdpgn train student --workspace {workspace} --name {self.name}`") from None
+            hit = self._loaded.get(workspace)
+            if hit is None or hit[0] != mtime:
+                try:
+                    model, meta = load_student(path, workspace)
+                except StudentError as exc:
+                    log.warning("%s", exc)
+                    raise ServiceError("not_ready", f"student {self.name!r} of {workspace!r} cannot be read; retrain it") from None
+                first = hit is None
+                self._loaded[workspace] = hit = (mtime, model, meta)
+                log.info("loaded %s (%s)", path, meta.get("metrics"))
+                if first:
+                    self.on_new_workspace(workspace)
+        return hit[1]
+
+    def act(self, req: StudentActRequest, name: str, workspace: str) -> StudentActReply:
+        model = self.model(workspace)
+        safe = req.safe.to_numpy()
+        if req.safe.dtype != "bool" or safe.ndim != 2 or safe.shape[1] != NUM_ACTIONS or not 1 <= safe.shape[0] <= MAX_BATCH:
+            raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
+                               f"got {req.safe.dtype} {req.safe.shape}", "safe")
+        n_maps = 1 if req.local_maps.format == "png" or len(req.local_maps.array.shape) == 3 else req.local_maps.array.shape[0]
+        if n_maps != safe.shape[0]:
+            raise ServiceError("bad_request", f"{n_maps} local maps but {safe.shape[0]} safe masks", "local_maps")
+        try:
+            r = ask(self.session, keys.EMBED_LMD, LmdEmbedRequest(maps=req.local_maps), timeout=30.0, prefix=self.prefix,
+                    workspace=workspace)
+        except RemoteError as exc:
+            code = "bad_request" if exc.code.value == "bad_request" else "not_ready"
+            raise ServiceError(code, f"the embedding service refused the local maps: {exc.error.message}", "local_maps") from None
+        except NoReply:
+            raise ServiceError("not_ready", "no embedding service answers: start `lmdpgn serve embedding`") from None
+        probs = canonical_to_robot_actions(canonical_probs(model, r.rre.to_numpy()), np.asarray(r.phi_deg, dtype=np.float64))
+        actions, p = act(probs, safe)
+        return StudentActReply(actions=actions.tolist(), probs=NDArray.of(p))
+
+
+def serve_student(svc: Service, student: Student) -> None:
+    student.on_new_workspace = lambda ws: svc.workspaces.append(ws)
+    svc.serve(keys.STUDENT_ACT, student.act, name=student.name)
+
+
+def main(cfg: MeshConfig, name: str = "mlp", data_dir: str = "data") -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    session = open_session(cfg)
+    student = Student(session, name, data_dir, cfg.prefix)
+    with Service(session, "student", instance=name, prefix=cfg.prefix) as svc:
+        serve_student(svc, student)
+        wait_for_signal()
+    return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve student [--name mlp] [--data-dir D]`` (services/mesh/table.py)."""
+    return main(cfg, name=args.name or "mlp", data_dir=args.data_dir)
