@@ -93,22 +93,28 @@ def greedy_or_random(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random
     return np.where(rng.random(len(q)) < eps, random_safe, greedy).astype(np.int64)
 
 
-def collect_round(config: Config, env: KdEnv, round_index: int) -> tuple[list[tuple], int]:
-    """One round: ``(samples, teacher_queries)``, a sample ``(episode, step, lmd, phi, target, safe)``
-    in the canonical frame. Raises whatever the env raises (the caller redoes the round)."""
+def _rows(b: Batch, keep: np.ndarray) -> Batch:
+    return Batch(ids=[i for i, k in zip(b.ids, keep) if k], steps=b.steps[keep], safe=b.safe[keep], done=b.done[keep],
+                 fpv=b.fpv[keep], local_map=b.local_map[keep])
+
+
+def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int] | None = None) -> list[tuple]:
+    """One round's samples ``(episode, step, lmd, phi, target, safe)``, canonical frame. Every state
+    sent to the teacher adds 1 to ``spent[0]``, also in a round that fails midway (the teacher's cost
+    is spent all the same). Raises whatever the env raises (the caller redoes the round)."""
+    spent = spent if spent is not None else [0]
     rng = np.random.default_rng([config.seed, round_index, 7])
     b = env.reset(config.parallel, config.seed * 1_000_003 + round_index, config.step_limit)
     out: list[tuple] = []
-    queries = 0
     ids = np.array(b.ids)
-    cur = b
     live = np.flatnonzero(~b.done)
+    cur = _rows(b, ~b.done)  # an episode done at its reset (a start at the goal) teaches nothing
     for _ in range(config.step_limit):
         if live.size == 0:
             break
         q, targets = env.ranks(cur.fpv, cur.safe)
+        spent[0] += len(cur.ids)
         phi, desc = env.lmd(cur.local_map)
-        queries += len(cur.ids)
         t_can, s_can, _ = to_canonical(targets, cur.safe, phi)
         for j in range(len(cur.ids)):
             if cur.safe[j].any():  # a state with no safe action teaches nothing
@@ -117,9 +123,8 @@ def collect_round(config: Config, env: KdEnv, round_index: int) -> tuple[list[tu
         nb = env.step(list(ids[live]), actions)
         keep = ~nb.done
         live = live[keep]
-        cur = Batch(ids=[i for i, k in zip(nb.ids, keep) if k], steps=nb.steps[keep], safe=nb.safe[keep],
-                    done=nb.done[keep], fpv=nb.fpv[keep], local_map=nb.local_map[keep])
-    return out, queries
+        cur = _rows(nb, keep)
+    return out
 
 
 def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] | None = None,
@@ -141,9 +146,10 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
              config.parallel, len(store))
     while done < rounds_total and not stop.is_set():
         attempt = 0
+        spent = [0]
         while True:
             try:
-                samples, q = collect_round(config, env, done)
+                samples = collect_round(config, env, done, spent)
                 break
             except Exception as exc:
                 if on_lost is None:
@@ -152,10 +158,12 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
                 wait = on_lost(exc, attempt)
                 if stop.wait(wait):
                     break
+        queries += spent[0]
         if stop.is_set():
+            store.meta["teacher_queries"] = queries  # spent on a round that is not kept
+            store.save(config.path)
             break
         new = [s for s in samples if store.add(*s)]
-        queries += q
         done += 1
         store.meta.update({"rounds": done, "teacher_queries": queries, "episodes": done * config.parallel,
                            "config": dataclasses.asdict(config)})

@@ -71,17 +71,15 @@ def instance_id() -> str:
     return f"{host}-{os.getpid()}"
 
 
-def _service_of(key: str, prefix: str | None = None) -> str:
-    rest = str(key)[len(keys.prefix(prefix)) + 1 :]
-    return rest.split("/", 1)[0] or "?"
-
-
 def _serve_hint(key: str) -> str:
     from services.mesh.table import by_segment
 
-    segment = _service_of(key)
-    row = by_segment(segment)
-    return row.serve_hint if row else f"a service for {segment}/"
+    # the prefix may be any 1-4 chunks: the first chunk that is a service's key segment names it
+    for segment in str(key).split("/"):
+        row = by_segment(segment)
+        if row is not None:
+            return row.serve_hint
+    return "the service for this key"
 
 
 TIMEOUT_PAYLOAD = b"Timeout"

@@ -24,7 +24,8 @@ def fetch_dataset(session, workspace: str, merged: bool = True, prefix: str | No
         if page.next_offset is None:
             break
         offset = page.next_offset
-    return {"lmd": np.array([s.lmd.to_numpy() for s in rows], dtype=np.float32).reshape(len(rows), -1),
+    d = len(rows[0].lmd.to_numpy()) if rows else 50
+    return {"lmd": np.array([s.lmd.to_numpy() for s in rows], dtype=np.float32).reshape(len(rows), d),
             "target": np.array([s.target.to_numpy() for s in rows], dtype=np.float32).reshape(len(rows), 13),
             "safe": np.array([s.safe.to_numpy() for s in rows], dtype=bool).reshape(len(rows), 13),
             "merged": np.array([s.merged for s in rows], dtype=np.int64),

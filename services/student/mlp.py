@@ -29,8 +29,9 @@ def kl_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | N
     """
     logp = torch.log_softmax(logits, dim=-1)
     t = target.clamp_min(0)
-    t_log_t = torch.where(t > 0, t * torch.log(t.clamp_min(1e-30)), torch.zeros_like(t))
-    per_row = (t_log_t - t * logp).sum(-1)
+    # 0 log 0 = 0 and 0 * (-inf) = 0: mask before multiplying, so that logits = log target (with
+    # -inf where the target is 0) give exactly 0, not nan
+    per_row = torch.where(t > 0, t * (torch.log(t.clamp_min(1e-30)) - logp), torch.zeros_like(t)).sum(-1)
     if weight is None:
         return per_row.mean()
     return (per_row * weight).sum() / weight.sum().clamp_min(1e-12)
@@ -40,7 +41,7 @@ def kl_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | N
 def canonical_probs(model: nn.Module, descriptors: np.ndarray, batch: int = 4096) -> np.ndarray:
     """float32 (N, 13) probabilities over canonical actions for descriptors (N, D)."""
     model.eval()
-    x = torch.as_tensor(np.asarray(descriptors, dtype=np.float32))
+    x = torch.from_numpy(np.array(descriptors, dtype=np.float32))  # a copy: the wire's arrays are read-only
     out = [torch.softmax(model(x[i:i + batch]), dim=-1) for i in range(0, len(x), batch)]
     return (torch.cat(out) if out else torch.zeros((0, 13))).numpy().astype(np.float32)
 

@@ -64,7 +64,6 @@ class Student:
         return hit[1]
 
     def act(self, req: StudentActRequest, name: str, workspace: str) -> StudentActReply:
-        model = self.model(workspace)
         safe = req.safe.to_numpy()
         if req.safe.dtype != "bool" or safe.ndim != 2 or safe.shape[1] != NUM_ACTIONS or not 1 <= safe.shape[0] <= MAX_BATCH:
             raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
@@ -72,6 +71,7 @@ class Student:
         n_maps = 1 if req.local_maps.format == "png" or len(req.local_maps.array.shape) == 3 else req.local_maps.array.shape[0]
         if n_maps != safe.shape[0]:
             raise ServiceError("bad_request", f"{n_maps} local maps but {safe.shape[0]} safe masks", "local_maps")
+        model = self.model(workspace)  # after the request is checked: a client's mistake is named first
         try:
             r = ask(self.session, keys.EMBED_LMD, LmdEmbedRequest(maps=req.local_maps), timeout=30.0, prefix=self.prefix,
                     workspace=workspace)

@@ -47,8 +47,9 @@ class Config:
     """held-out share of the samples"""
     raw: bool = False
     """train on every raw sample instead of the merged set"""
-    threads: int = 2
-    """torch CPU threads"""
+    threads: int = 1
+    """torch CPU threads (one: an MLP this small gains little from two, and loses much when the
+    other core is busy serving the mesh)"""
     data_dir: str = "data"
     """models/{ws}/student-{name}.pt and runs/{run}/ go here"""
 
@@ -107,7 +108,7 @@ def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray,
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * len(b)
+            total += loss.item() * len(b)
         model.eval()
         with torch.no_grad():
             vl = model(x[val])

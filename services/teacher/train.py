@@ -63,8 +63,9 @@ class Config:
     """seed of the episode starts, of the epsilon-greedy draws and of the simulator's theta_o"""
     episodes: int = 0
     """training episodes; 0: scaled to the workspace (episodes_per_m2 x free area, clipped)"""
-    episodes_per_m2: float = 150.0
-    """with episodes 0: episodes per square metre of free space"""
+    episodes_per_m2: float = 250.0
+    """with episodes 0: episodes per square metre of free space (office, training seed 2: 150 gave
+    76.5 % test success, 250 gave 82 %; seeds 0 and 1 were at 97.5 % with 150)"""
     min_episodes: int = 10_000
     """with episodes 0: at least this many"""
     max_episodes: int = 40_000

@@ -334,3 +334,49 @@ def test_images_the_embedding_service_refuses_name_their_field_as_in_the_teacher
     with pytest.raises(RemoteError) as info:
         teacher_ask(mesh, keys.TEACHER_RANKS, _too_small_images())
     assert info.value.field == "images.array.shape"
+
+
+# -- lmdpgn ranks, the command a person types ------------------------------------------------------
+
+def _ranks_cli(mesh, mesh_cfg, capsys, *args: str) -> tuple[int, str, str]:
+    from services.cli import main
+
+    code = main(["ranks", "--workspace", WS, "--connect", mesh_cfg.connect[0], "--prefix", mesh.prefix, *args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_ranks_command_prints_the_teachers_ranks_at_a_pose_as_json(mesh, mesh_cfg, capsys):
+    row = np.arange(NUM_ACTIONS, dtype=np.float32)  # Q grows with the action index
+    one_row_table(mesh, row)
+    code, out, _ = _ranks_cli(mesh, mesh_cfg, capsys, "--pose", "2.0,2.0,0", "--json")
+    assert code == 0
+    import json
+
+    r = json.loads(out)
+    assert r["workspace"] == WS and r["pose"] == [2.0, 2.0, 0.0]
+    safe = np.array([a["safe"] for a in r["actions"]])
+    _, expected_safe = rendered(mesh)
+    np.testing.assert_array_equal(safe, expected_safe[0])  # the simulator's mask at that pose
+    ranks = np.array([a["rank"] for a in r["actions"]])
+    np.testing.assert_array_equal(ranks, safe_ranks(row[None], safe[None])[0])
+    assert [a["turn_deg"] for a in r["actions"]][:3] == [None, 0.0, 30.0]
+
+
+def test_ranks_command_without_a_pose_ranks_a_random_start_and_prints_a_table(mesh, mesh_cfg, capsys):
+    one_row_table(mesh, np.arange(NUM_ACTIONS, dtype=np.float32))
+    code, out, _ = _ranks_cli(mesh, mesh_cfg, capsys, "--seed", "3")
+    assert code == 0
+    lines = out.strip().splitlines()
+    assert lines[0].startswith(f"teacher ranks on {WS}, pose x ") and len(lines) == 2 + NUM_ACTIONS
+
+
+def test_ranks_command_for_a_workspace_without_a_teacher_says_how_to_train_one_with_exit_code_2(mesh, mesh_cfg, capsys):
+    code, out, err = _ranks_cli(mesh, mesh_cfg, capsys, "--pose", "2.0,2.0,0")
+    assert code == 2 and out == ""
+    assert "lmdpgn train teacher --workspace apartment" in err and "Traceback" not in err
+
+
+def test_ranks_command_with_a_malformed_pose_is_one_sentence_and_exit_code_2(mesh, mesh_cfg, capsys):
+    code, _, err = _ranks_cli(mesh, mesh_cfg, capsys, "--pose", "2.0,north")
+    assert code == 2 and err.strip() == "lmdpgn: --pose takes x,y,psi (metres, metres, degrees)"

@@ -1,0 +1,331 @@
+"""The student service (``student/{name}/{ws}/act``, services/student/service.py) through a real
+router on loopback, with a fake ``embed/{ws}/lmd`` so that no torch classifier is needed.
+
+The fake embedding service reads each local map's corner pixel: red = the place (its descriptor is
+``DESC[place]``), green = m and blue = 14 + j, so that ``phi = 30*m + j`` degrees with j in
+-14..14 (``round(phi / 30) = m``). The student's MLP (DESIGN section 7's 50 -> 2048 -> 1024 -> 13)
+is given weights here (``with_best``) so that its best canonical action at place p is ``BEST[p]``,
+and saved with ``save_student`` at ``student_path``. Expected replies are computed in this file
+from the model's canonical probabilities with the shift written out.
+
+One router serves the module; each test has its own key prefix, services and data folder.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from protocol import keys
+from protocol.common import ErrorCode, Image, NDArray, Pose
+from protocol.embedding import LmdEmbedReply
+from protocol.mesh import HealthRequest
+from protocol.sim import EpisodeState, Observations
+from protocol.student import StudentActRequest
+from services.evaluate.episodes import StudentPlanner
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import RemoteError, Service, ServiceError, ask, wait_for
+from services.student.mlp import build_mlp
+from services.student.service import Student, serve_student
+from services.student.train import FORMAT, save_student, student_path
+from tests.conftest import free_port
+
+WS = "apartment"
+NAME = "mlp"
+PLACES = 8
+SIZE = 16
+"""local map side, pixels (the fake embedding only reads the corner)"""
+
+_rng = np.random.default_rng(0)
+DESC = np.zeros((PLACES, 50), np.float32)
+for _p in range(PLACES):
+    DESC[_p, _rng.choice(50, 5, replace=False)] = (1.0 / np.arange(1, 6)) / (1.0 / np.arange(1, 6)).sum()
+BEST = np.array([3, 1, 7, 12, 0, 5, 9, 2])
+"""the model's best canonical action at each place"""
+
+
+@pytest.fixture(scope="module")
+def module_router():
+    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"])
+    session = open_session(MeshConfig(listen=cfg.connect, prefix="unused"), mode="router")
+    yield cfg, session
+    session.close()
+
+
+_tests = itertools.count()
+
+
+@pytest.fixture
+def mesh_cfg(module_router):
+    cfg, _ = module_router
+    return MeshConfig(connect=cfg.connect, prefix=f"student{os.getpid()}-{next(_tests)}")
+
+
+@pytest.fixture
+def router(module_router):
+    return module_router[1]
+
+
+def with_best(best: np.ndarray, seed: int) -> torch.nn.Module:
+    """The MLP whose logits at place p are peaked at canonical action ``best[p]`` (the others small,
+    distinct). Weights set, not fitted (instant): the first two layers pass the descriptor through
+    (it is non-negative, so the ReLUs keep it), the last maps it to the logits by least squares."""
+    rng = np.random.default_rng(seed)
+    logits = rng.normal(0.0, 0.3, (PLACES, 13))
+    logits[np.arange(PLACES), best] = 4.0
+    lin = np.linalg.lstsq(DESC.astype(np.float64), logits, rcond=None)[0].T  # (13, 50): lin @ DESC[p] = logits[p]
+    model = build_mlp()
+    with torch.no_grad():
+        for layer in model:
+            if isinstance(layer, torch.nn.Linear):
+                layer.weight.zero_()
+                layer.bias.zero_()
+        model[0].weight[:50, :50] = torch.eye(50)
+        model[2].weight[:50, :50] = torch.eye(50)
+        model[4].weight[:, :50] = torch.as_tensor(lin, dtype=torch.float32)
+    model.eval()
+    return model
+
+
+@pytest.fixture(scope="module")
+def models():
+    """Two students: best canonical action BEST, and BEST turned by 4 actions."""
+    a = with_best(BEST, 0)
+    b = with_best(np.where(BEST == 0, 0, 1 + (BEST - 1 + 4) % 12), 1)
+    assert (canonical(a, np.arange(PLACES)).argmax(axis=1) == BEST).all()
+    return a, b
+
+
+def canonical(model, places) -> np.ndarray:
+    with torch.no_grad():
+        return torch.softmax(model(torch.as_tensor(DESC[places])), -1).numpy().astype(np.float64)
+
+
+def save(data_dir, model) -> None:
+    save_student(student_path(data_dir, WS, NAME), model, {"format": FORMAT, "workspace": WS, "name": NAME, "d_in": 50})
+
+
+def fake_lmd(req, workspace: str) -> LmdEmbedReply:
+    if req.maps.format != "raw":
+        raise ServiceError("bad_request", "this fake reads raw maps only", "maps.format")
+    a = req.maps.array.to_numpy()
+    a = a[None] if a.ndim == 3 else a
+    if min(a.shape[1:3]) < 8:
+        raise ServiceError("bad_request", f"local maps of at least 8 x 8 pixels, got {list(a.shape)}", "maps.array.shape")
+    place = a[:, 0, 0, 0].astype(int)
+    phi = 30.0 * a[:, 0, 0, 1].astype(float) + (a[:, 0, 0, 2].astype(float) - 14.0)
+    return LmdEmbedReply(phi_deg=phi.tolist(), rre=NDArray.of(DESC[place]), top1=place.tolist(), k=5, model="fake-lmd")
+
+
+def maps(places, m, jitter=None) -> np.ndarray:
+    """uint8 (N, SIZE, SIZE, 3) local maps the fake reads as places ``places`` at phi = 30*m + jitter."""
+    places, m = np.asarray(places), np.asarray(m)
+    jitter = np.zeros(len(places), int) if jitter is None else np.asarray(jitter)
+    out = np.full((len(places), SIZE, SIZE, 3), 90, np.uint8)
+    out[:, 0, 0] = np.c_[places, m % 12, 14 + jitter]
+    return out
+
+
+def raw(a: np.ndarray) -> Image:
+    return Image(format="raw", array=NDArray.of(a))
+
+
+def expected(model, places, m, safe) -> tuple[np.ndarray, np.ndarray]:
+    """(actions, probabilities) the student must answer: canonical -> robot (robot action k >= 1
+    takes canonical 1 + ((k-1) - m) mod 12; 0 stays), masked, renormalised, first argmax."""
+    c = canonical(model, places)
+    robot = np.empty_like(c)
+    robot[:, 0] = c[:, 0]
+    for k in range(1, 13):
+        robot[:, k] = c[np.arange(len(c)), 1 + ((k - 1) - np.asarray(m)) % 12]
+    p = np.where(safe, robot, 0.0)
+    tot = p.sum(axis=1, keepdims=True)
+    p = np.divide(p, tot, out=np.zeros_like(p), where=tot > 0)
+    actions = np.array([np.flatnonzero(s & (row == row[s].max()))[0] if s.any() else 0 for row, s in zip(p, safe)])
+    return actions, p
+
+
+@pytest.fixture
+def mesh(router, client, mesh_cfg, tmp_path):
+    """The fake embedding and the student service (data folder tmp_path) on the test's mesh."""
+    emb = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
+    emb.serve(keys.EMBED_LMD, fake_lmd)
+    session = open_session(mesh_cfg)
+    svc = Service(session, "student", instance=NAME, prefix=mesh_cfg.prefix)
+    serve_student(svc, Student(session, NAME, tmp_path, mesh_cfg.prefix))
+    wait_for(client, ["embedding", "student"], timeout=30.0, prefix=mesh_cfg.prefix)
+    yield SimpleNamespace(session=client, data_dir=tmp_path, prefix=mesh_cfg.prefix, emb=emb, svc=svc)
+    svc.close()
+    emb.close()
+
+
+def act(mesh, local_maps: Image, safe: np.ndarray):
+    return ask(mesh.session, keys.STUDENT_ACT, StudentActRequest(local_maps=local_maps, safe=NDArray.of(safe)),
+               timeout=30.0, prefix=mesh.prefix, name=NAME, workspace=WS)
+
+
+def _cases(seed: int = 1, n: int = 24):
+    rng = np.random.default_rng(seed)
+    places = rng.integers(0, PLACES, n)
+    m = rng.integers(0, 12, n)
+    jitter = rng.integers(-14, 15, n)
+    safe = rng.random((n, 13)) < 0.6
+    safe[0] = False  # no safe action
+    safe[1] = True
+    return places, m, jitter, safe
+
+
+# -- answers ---------------------------------------------------------------------------------------
+
+def test_the_action_is_the_best_safe_action_of_the_canonical_probabilities_shifted_back_by_phi(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases()
+    reply = act(mesh, raw(maps(places, m, jitter)), safe)
+    want_actions, want_p = expected(models[0], places, m, safe)
+    assert reply.actions == want_actions.tolist()
+    np.testing.assert_allclose(reply.probs.to_numpy(), want_p, rtol=1e-5, atol=1e-7)
+
+
+def test_with_every_action_safe_the_answer_is_the_best_canonical_action_carried_into_the_robot_frame(mesh, models):
+    save(mesh.data_dir, models[0])
+    places = np.repeat(np.arange(PLACES), 12)
+    m = np.tile(np.arange(12), PLACES)
+    reply = act(mesh, raw(maps(places, m)), np.ones((len(places), 13), bool))
+    best = BEST[places]
+    assert reply.actions == np.where(best == 0, 0, 1 + (best - 1 + m) % 12).tolist()
+
+
+def test_probabilities_are_zero_on_unsafe_actions_and_sum_to_one(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(2)
+    p = act(mesh, raw(maps(places, m, jitter)), safe).probs.to_numpy()
+    assert p.dtype == np.float32 and p.shape == (len(places), 13)
+    assert (p[~safe] == 0).all()
+    has = safe.any(axis=1)
+    np.testing.assert_allclose(p[has].sum(axis=1), 1.0, rtol=1e-5)
+    assert (p[~has] == 0).all()
+
+
+def test_every_action_is_safe_and_a_row_with_no_safe_action_answers_0(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(3)
+    actions = act(mesh, raw(maps(places, m, jitter)), safe).actions
+    assert actions[0] == 0 and not safe[0].any()
+    assert all(safe[i, a] for i, a in enumerate(actions) if safe[i].any())
+
+
+def test_one_local_map_of_shape_h_w_3_is_one_request_row(mesh, models):
+    save(mesh.data_dir, models[0])
+    one = maps([2], [5])
+    reply = act(mesh, raw(one[0]), np.ones((1, 13), bool))
+    assert reply.actions == act(mesh, raw(one), np.ones((1, 13), bool)).actions
+
+
+def test_the_student_planner_answers_the_students_actions(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(4, 6)
+    states = [EpisodeState(episode=f"eval-0-{i}", step=0, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
+                           done=False, success=False, path_length_m=0.0, collisions=0) for i, s in enumerate(safe)]
+    obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
+    planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix)
+    assert planner.name == f"student:{NAME}" and planner.observe.local_map and not planner.observe.fpv
+    assert planner.act(states, obs, list(range(len(states)))) == expected(models[0], places, m, safe)[0].tolist()
+
+
+# -- models ----------------------------------------------------------------------------------------
+
+def test_no_model_is_not_ready_naming_lmdpgn_train_student(mesh):
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    assert info.value.code == ErrorCode.not_ready
+    assert f"lmdpgn train student --workspace {WS}" in info.value.error.message
+
+
+def test_a_corrupt_model_is_not_ready(mesh):
+    path = student_path(mesh.data_dir, WS, NAME)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not a student")
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    assert info.value.code == ErrorCode.not_ready
+
+
+def test_a_model_replaced_while_the_service_runs_is_served(mesh, models):
+    places = np.arange(PLACES)
+    m = np.zeros(PLACES, int)
+    safe = np.ones((PLACES, 13), bool)
+    save(mesh.data_dir, models[0])
+    assert act(mesh, raw(maps(places, m)), safe).actions == expected(models[0], places, m, safe)[0].tolist()
+    path = student_path(mesh.data_dir, WS, NAME)
+    before = path.stat()
+    save(mesh.data_dir, models[1])
+    os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))  # even within one file-time tick
+    want = expected(models[1], places, m, safe)[0].tolist()
+    assert want != expected(models[0], places, m, safe)[0].tolist()
+    assert act(mesh, raw(maps(places, m)), safe).actions == want
+
+
+def test_the_student_lists_its_workspace_in_its_health_once_it_has_a_model(mesh, models):
+    health = lambda: ask(mesh.session, keys.HEALTH, HealthRequest(), timeout=10.0, prefix=mesh.prefix,  # noqa: E731
+                         service="student", instance=NAME)
+    assert health().workspaces == []
+    save(mesh.data_dir, models[0])
+    act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    save(mesh.data_dir, models[1])
+    act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    assert health().workspaces == [WS]
+
+
+# -- bad requests ----------------------------------------------------------------------------------
+
+BAD_SAFE = {
+    "not-bool": lambda: np.ones((2, 13), np.uint8),
+    "12-actions": lambda: np.ones((2, 12), bool),
+    "1d": lambda: np.ones(13, bool),
+    "3d": lambda: np.ones((2, 13, 1), bool),
+    "no-rows": lambda: np.ones((0, 13), bool),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_SAFE), ids=list(BAD_SAFE))
+def test_a_bad_safe_mask_is_bad_request_on_safe_and_the_next_request_is_answered(mesh, models, case):
+    save(mesh.data_dir, models[0])
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0, 1], [0, 0])), BAD_SAFE[case]())
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "safe"), info.value.error.message
+    assert len(act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool)).actions) == 2
+
+
+@pytest.mark.parametrize("n_maps,n_safe", [(3, 2), (2, 3)])
+def test_as_many_safe_masks_as_local_maps_or_bad_request_on_local_maps(mesh, models, n_maps, n_safe):
+    save(mesh.data_dir, models[0])
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps(np.zeros(n_maps, int), np.zeros(n_maps, int))), np.ones((n_safe, 13), bool))
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "local_maps")
+
+
+def test_one_map_with_as_many_safe_masks_as_its_height_is_bad_request_on_local_maps(mesh, models):
+    save(mesh.data_dir, models[0])
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0], [0])[0]), np.ones((SIZE, 13), bool))
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "local_maps")
+
+
+def test_local_maps_the_embedding_service_refuses_are_bad_request_on_local_maps(mesh, models):
+    save(mesh.data_dir, models[0])
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(np.zeros((2, 4, 4, 3), np.uint8)), np.ones((2, 13), bool))
+    assert info.value.code == ErrorCode.bad_request and info.value.field.startswith("local_maps")
+
+
+def test_without_an_embedding_service_the_student_is_not_ready_naming_it(mesh, models):
+    save(mesh.data_dir, models[0])
+    mesh.emb.close()
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    assert info.value.code == ErrorCode.not_ready and "lmdpgn serve embedding" in info.value.error.message
