@@ -17,7 +17,7 @@ from protocol.sim import InfoReply, InfoRequest, ObserveSpec, RenderRequest
 from services.core import motion
 from services.core.grid import from_info
 from services.embedding import train_fpv, train_lmd
-from services.embedding.invariance import measure_invariance
+from services.embedding.invariance import measure_invariance, measure_spatial_stability
 from services.embedding.places import PlaceGrid
 from services.mesh.runtime import ask
 
@@ -65,7 +65,9 @@ def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd
 
 
 def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0, prefix: str | None = None) -> dict:
-    """Agreement of the recovered canonical orientation over 12 headings at random places."""
+    """Agreement of the recovered canonical orientation over 12 headings at random places, and
+    its spatial stability (``move_0_25_within_15``, ``move_0_25_median_deg``,
+    ``move_0_5_within_15``, ...: the canonical axis after 0.25 m / 0.5 m moves)."""
     info = workspace_facts(session, workspace, prefix)
     ws = from_info(info)
     rng = np.random.default_rng(seed)
@@ -76,5 +78,9 @@ def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0,
         pts.extend(cand[motion.disk_fits(ws, cand[:, 0], cand[:, 1])].tolist())
         if len(pts) >= places:
             break
-    result = measure_invariance(mesh_render(session, workspace, prefix), np.array(pts[:places]), noise, seed)
-    return {"workspace": workspace, **result}
+    pts = np.array(pts[:places])
+    render = mesh_render(session, workspace, prefix)
+    result = measure_invariance(render, pts, noise, seed)
+    # and how still the canonical axis holds under 0.25 m / 0.5 m moves (invariance.py)
+    stability = measure_spatial_stability(render, lambda x, y: motion.disk_fits(ws, x, y), pts, noise, seed)
+    return {"workspace": workspace, **result, **stability}

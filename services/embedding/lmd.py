@@ -54,6 +54,35 @@ the minimum the longest circular run wins and its middle is taken; equal runs go
 whose centre sees the most known pixels, then to the smallest angle (the only non-covariant
 rule, a last resort). A flat profile (a single hue) takes the direction with the most known
 pixels.
+
+Wall-aligned criteria (``criterion``, opt-in; the default stays the paper's entropy)
+------------------------------------------------------------------------------------
+The entropy's arg-min over all angles holds still under rotation but not under translation: at
+one place it agrees across headings at 98-99 % of places, yet the canonical axis (psi + phi)
+forms a vortex around each room's centre, and a 0.25 m move turns it by a median 8-13 degrees
+(benchmarks/measure_frames.py). Buildings have mostly axis-aligned walls, and their orientation
+modulo 90 degrees is a property of the world, not of the robot's position. ``criterion`` other
+than ``"entropy"`` splits phi into
+
+- the wall axis ``a0`` in [0, 90) (:func:`wall_axis`): the angle of
+  ``sum |g| exp(4 i theta_g)`` over the Sobel gradients ``g`` of the R, G, B channels at the
+  pixels whose 3x3 neighbourhood is known (unknown edges -- shadows, the disk's rim -- would
+  add radial orientations), divided by 4: walls at theta and theta + 90 agree;
+- the quadrant ``k``: phi = a0 + 90 k, chosen by
+  - ``"walls_entropy"``: the least hue entropy of this reference region among the four
+    candidates (the paper's criterion restricted to the wall axes; ties take the first);
+  - ``"walls_dipole"``: the largest projection of the *chroma dipole*
+    ``m = sum_p (g_p - mean g) x_p`` on the candidate, where ``x_p`` is the pixel's
+    robot-frame position (forward + i left) and ``g = s cos(h)`` its HSV saturation times the
+    cosine of its hue (red positive, cyan negative), over the known pixels. Centred, the
+    dipole does not depend on where the robot stands among content that stays visible (it
+    changes only with what enters or leaves the view), so it is nearly constant over a room,
+    unlike any direction seen from the robot;
+
+and falls back to the entropy criterion where a map has no edges (``a0`` undefined) and, for
+``"walls_dipole"``, to ``"walls_entropy"`` where the dipole vanishes (a single colour). phi
+is then a real number (not a multiple of ``step_deg``). Cost about 0.2 ms a map more than the
+entropy (``"walls_entropy"`` computes the entropy profile too, ``"walls_dipole"`` does not).
 """
 
 from __future__ import annotations
@@ -93,14 +122,24 @@ class ReferenceRegion:
     alpha: float = 300.0
     """pseudo-count added to every hue present anywhere in the map, in pixels of a 51x51 map
     (scaled by (S/51)^2): a Dirichlet-smoothed entropy estimate; 0 = the plain histogram."""
+    criterion: str = "entropy"
+    """how phi is chosen: "entropy" (the paper's arg-min of the hue entropy over all angles),
+    "walls_entropy" or "walls_dipole" (phi on the wall axes, a0 + 90 k; module docstring)."""
 
     def to_dict(self) -> dict:
-        return {"sector_deg": self.sector_deg, "r_min": self.r_min, "r_max": self.r_max, "window": self.window,
-                "step_deg": self.step_deg, "smooth_deg": self.smooth_deg, "tol": self.tol, "alpha": self.alpha}
+        d = {"sector_deg": self.sector_deg, "r_min": self.r_min, "r_max": self.r_max, "window": self.window,
+             "step_deg": self.step_deg, "smooth_deg": self.smooth_deg, "tol": self.tol, "alpha": self.alpha}
+        if self.criterion != "entropy":  # only when set: the regions of existing caches keep their key
+            d["criterion"] = self.criterion
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ReferenceRegion":
-        return cls(**{k: (str(v) if k == "window" else float(v)) for k, v in d.items() if k in cls.__dataclass_fields__})
+        return cls(**{k: (str(v) if k in _STR_FIELDS else float(v)) for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+_STR_FIELDS = ("window", "criterion")
+CRITERIA = ("entropy", "walls_entropy", "walls_dipole")
 
 
 DEFAULT_REGION = ReferenceRegion()
@@ -243,10 +282,106 @@ def _pick(H: np.ndarray, K: np.ndarray, tol: float) -> np.ndarray:
 
 def find_phi(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> np.ndarray:
     """phi (N,) degrees in [0, 360): the canonical frame of each map (module docstring)."""
+    if region.criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {CRITERIA}, got {region.criterion!r}")
+    maps = _check_maps(maps)
+    if region.criterion == "entropy":
+        return _phi_entropy(maps, region)
+    a0, strength = wall_axis(maps)
+    cand = (a0[:, None] + 90.0 * np.arange(4)[None, :]) % 360.0  # (N, 4)
+    n = len(maps)
+    if region.criterion == "walls_dipole":
+        m = chroma_dipole(maps)
+        score = np.real(m[:, None] * np.exp(-1j * np.radians(cand)))
+        k = np.argmax(score, axis=1)
+        flat = np.abs(m) <= 1e-9
+        if flat.any():
+            k[flat] = _quadrant_by_entropy(maps[flat], cand[flat], region)
+    else:
+        k = _quadrant_by_entropy(maps, cand, region)
+    phi = cand[np.arange(n), k]
+    none = strength <= 1e-9
+    if none.any():  # no edge inside the known area: the entropy criterion
+        phi[none] = _phi_entropy(maps[none], region)
+    return phi % 360.0
+
+
+def _phi_entropy(maps: np.ndarray, region: ReferenceRegion) -> np.ndarray:
     H, K = entropy_profile(maps, region)
     Hs = _smooth(H, int(round(region.smooth_deg / region.step_deg)))
     a = _pick(Hs, K, region.tol)
     return (a * region.step_deg) % 360.0
+
+
+def _quadrant_by_entropy(maps: np.ndarray, cand: np.ndarray, region: ReferenceRegion) -> np.ndarray:
+    """Index (N,) of the candidate (N, 4) of least (smoothed) hue entropy of ``region``."""
+    H, _ = entropy_profile(maps, region)
+    Hs = _smooth(H, int(round(region.smooth_deg / region.step_deg)))
+    idx = np.rint(cand / region.step_deg).astype(np.int64) % Hs.shape[1]
+    return np.argmin(np.take_along_axis(Hs, idx, axis=1), axis=1)
+
+
+def wall_axis(maps: np.ndarray, chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """``(a0 (N,) degrees in [0, 90), strength (N,))``: the wall orientation modulo 90 degrees.
+
+    ``a0`` is robot-frame, counter-clockwise from the heading (a wall along direction a0, or
+    a0 + 90, ...): a quarter of the angle of ``sum |g| exp(4 i theta)`` over the Sobel
+    gradients of the R, G, B channels at pixels whose 3x3 neighbourhood is known, theta the
+    gradient's robot-frame angle. ``strength`` is that sum's modulus (0: no edges).
+    """
+    maps = _check_maps(maps)
+    n = len(maps)
+    a0 = np.zeros(n)
+    strength = np.zeros(n)
+    for lo in range(0, n, chunk):
+        m = maps[lo:lo + chunk]
+        img = m.astype(np.float32)
+        known = m.any(axis=3)
+        ok = known[:, 1:-1, 1:-1].copy()
+        for dr in (0, 1, 2):
+            for dc in (0, 1, 2):
+                ok &= known[:, dr:dr + ok.shape[1], dc:dc + ok.shape[2]]
+        # Sobel; image rows grow backwards and columns to the right: forward = -d/drow, left = -d/dcol
+        col_d = (img[:, :-2, 2:] + 2 * img[:, 1:-1, 2:] + img[:, 2:, 2:]) - (img[:, :-2, :-2] + 2 * img[:, 1:-1, :-2] + img[:, 2:, :-2])
+        row_d = (img[:, 2:, :-2] + 2 * img[:, 2:, 1:-1] + img[:, 2:, 2:]) - (img[:, :-2, :-2] + 2 * img[:, :-2, 1:-1] + img[:, :-2, 2:])
+        gf, gl = -row_d, -col_d
+        m2 = gf * gf + gl * gl
+        a = gf * gf - gl * gl  # m2 cos 2theta
+        b = 2 * gf * gl  # m2 sin 2theta
+        inv = np.where(m2 > 0, 1.0 / np.maximum(m2, 1e-12) ** 1.5, 0.0) * ok[..., None]  # |g| e^{4i theta} = (a + ib)^2 / m2^1.5
+        re = ((a * a - b * b) * inv).reshape(len(m), -1).sum(axis=1, dtype=np.float64)
+        im = ((2 * a * b) * inv).reshape(len(m), -1).sum(axis=1, dtype=np.float64)
+        a0[lo:lo + chunk] = (np.degrees(np.arctan2(im, re)) / 4.0) % 90.0
+        strength[lo:lo + chunk] = np.hypot(re, im)
+    return a0, strength
+
+
+@lru_cache(maxsize=8)
+def _positions(size: int) -> np.ndarray:
+    c = (size - 1) / 2.0
+    rows, cols = np.mgrid[0:size, 0:size]
+    return ((c - rows) + 1j * (c - cols)).ravel()  # forward + i left, pixels
+
+
+def chroma_dipole(maps: np.ndarray) -> np.ndarray:
+    """Complex (N,): ``sum_p (g_p - mean g) (forward_p + i left_p)`` over the known pixels, with
+    ``g = s cos(h)`` (HSV saturation in [0, 1] times the cosine of the hue); its angle is a
+    robot-frame direction (counter-clockwise from the heading)."""
+    maps = _check_maps(maps)
+    n, s = maps.shape[:2]
+    if n == 0:
+        return np.zeros(0, complex)
+    hsv = cv2.cvtColor(np.ascontiguousarray(maps.reshape(n * s, s, 3)), cv2.COLOR_RGB2HSV_FULL).reshape(n, s * s, 3)
+    known = maps.reshape(n, s * s, 3).any(axis=2)
+    g = hsv[..., 1].astype(np.float64) / 255.0 * _COS_HUE[hsv[..., 0]]
+    g = np.where(known, g, 0.0)
+    cnt = known.sum(axis=1)
+    mean = g.sum(axis=1) / np.maximum(cnt, 1)
+    g = np.where(known, g - mean[:, None], 0.0)
+    return g @ _positions(s)
+
+
+_COS_HUE = np.cos(2.0 * np.pi * np.arange(HUE_BINS) / HUE_BINS)
 
 
 def rotate_frame(maps: np.ndarray, phi_deg) -> np.ndarray:

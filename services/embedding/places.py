@@ -17,6 +17,12 @@ Heading bins: ``h = round(psi / 30) mod 12`` with psi in degrees counter-clockwi
 ``[30h - 15, 30h + 15)`` degrees.
 
 FPV place class ``i = c * 12 + h`` (600 classes); LMD class = cell ``c = i // 12`` (50).
+
+A finer layout (``from_bbox(bbox, long_side=20, short_side=10)``, 200 cells of a quarter of
+the area) is an option of the LMD classifier alone (``train_lmd.Config.grid_long`` /
+``grid_short``, recorded in its artefact's ``place_grid``); the FPV classes, and with them the
+teacher's 600 -> 50 folding, always use the 10 x 5 layout. With an even refinement (20 x 10 of
+10 x 5) each coarse cell is exactly 2 x 2 fine cells (:meth:`PlaceGrid.coarse_cell`).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ lies entirely in free space."""
 
 @dataclass(frozen=True)
 class PlaceGrid:
-    """The 10 x 5 place-cell layout over a free-space bounding box (see the module docstring)."""
+    """The 10 x 5 place-cell layout (or a finer one) over a free-space bounding box (module docstring)."""
 
     bbox: tuple[float, float, float, float]
     """(x_min, y_min, x_max, y_max), world frame, metres."""
@@ -51,14 +57,19 @@ class PlaceGrid:
     """cells along y."""
 
     @classmethod
-    def from_bbox(cls, bbox: tuple[float, float, float, float]) -> "PlaceGrid":
-        """10 cells along the longer side of ``bbox``, 5 along the shorter (ties: 10 along x)."""
+    def from_bbox(cls, bbox: tuple[float, float, float, float], long_side: int = LONG_SIDE_CELLS,
+                  short_side: int = SHORT_SIDE_CELLS) -> "PlaceGrid":
+        """``long_side`` (10) cells along the longer side of ``bbox``, ``short_side`` (5) along the
+        shorter (ties: the long count along x)."""
         x0, y0, x1, y1 = (float(v) for v in bbox)
         if not (x1 > x0 and y1 > y0):
             raise ValueError(f"bbox must have x_max > x_min and y_max > y_min, got {bbox}")
+        long_side, short_side = int(long_side), int(short_side)
+        if not 1 <= short_side <= long_side:
+            raise ValueError(f"need 1 <= short_side <= long_side, got {long_side} x {short_side}")
         if (x1 - x0) >= (y1 - y0):
-            return cls((x0, y0, x1, y1), LONG_SIDE_CELLS, SHORT_SIDE_CELLS)
-        return cls((x0, y0, x1, y1), SHORT_SIDE_CELLS, LONG_SIDE_CELLS)
+            return cls((x0, y0, x1, y1), long_side, short_side)
+        return cls((x0, y0, x1, y1), short_side, long_side)
 
     @classmethod
     def from_workspace(cls, ws) -> "PlaceGrid":
@@ -108,7 +119,7 @@ class PlaceGrid:
         return (x0 + col * w, y0 + row * h, x0 + (col + 1) * w, y0 + (row + 1) * h)
 
     def cell_centres(self) -> np.ndarray:
-        """float64 (50, 2): (x, y) centre of every cell, metres, in cell order."""
+        """float64 (n_cells, 2): (x, y) centre of every cell, metres, in cell order."""
         x0, y0, _, _ = self.bbox
         w, h = self.cell_size
         c = np.arange(self.n_cells)
@@ -129,6 +140,14 @@ class PlaceGrid:
         """LMD class (the cell) of poses (N, 3); heading is ignored."""
         p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         return self.cell_of(p[:, 0], p[:, 1])
+
+    def coarse_cell(self, c, coarse: "PlaceGrid") -> np.ndarray:
+        """The cell of ``coarse`` (a layout over the same bbox) that holds the centre of each of
+        this grid's cells ``c`` (an exact containment when this grid refines ``coarse``)."""
+        if tuple(coarse.bbox) != tuple(self.bbox):
+            raise ValueError("the two grids must cover the same bbox")
+        ctr = self.cell_centres()[np.asarray(c, dtype=np.int64)]
+        return coarse.cell_of(ctr[..., 0], ctr[..., 1])
 
     @staticmethod
     def fpv_to_cell(i) -> np.ndarray:

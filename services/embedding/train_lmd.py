@@ -30,7 +30,7 @@ from services.embedding.dataset import (
     held_out_seed,
 )
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
-from services.embedding.places import FitsFn, PlaceGrid
+from services.embedding.places import LONG_SIDE_CELLS, SHORT_SIDE_CELLS, FitsFn, PlaceGrid
 
 log = logging.getLogger("train_lmd")
 
@@ -79,6 +79,15 @@ class Config:
     """spacing of the candidate canonical rotations, degrees"""
     smooth_deg: float = DEFAULT_REGION.smooth_deg
     """half-width of the smoothing of the entropy over angle, degrees"""
+    criterion: str = DEFAULT_REGION.criterion
+    """how the canonical frame is chosen: "entropy" (the paper's), "walls_entropy" or
+    "walls_dipole" (on the wall axes; services/embedding/lmd.py, benchmarks/measure_frames.py)"""
+    grid_long: int = LONG_SIDE_CELLS
+    """place cells along the longer side of the free-space box (the LMD classes): 10 x 5 is the
+    paper's layout, shared with the FPV classes; 20 x 10 gives 200 cells of a quarter of the
+    area (DESIGN section 3 stays the FPV's layout); recorded in the artefact's place_grid"""
+    grid_short: int = SHORT_SIDE_CELLS
+    """place cells along the shorter side (see grid_long)"""
     rre_k: int = 20
     """default top-K of the reciprocal-rank embedding, stored in the artefact (held-out
     nearest-neighbour retrieval of the cell: K=5 94.1-95.2 %, K=20 94.8-95.6 %, K=50
@@ -97,7 +106,16 @@ class Config:
     @property
     def region(self) -> ReferenceRegion:
         return ReferenceRegion(sector_deg=self.sector_deg, r_min=self.r_min, r_max=self.r_max,
-                               step_deg=self.step_deg, smooth_deg=self.smooth_deg, tol=DEFAULT_REGION.tol)
+                               step_deg=self.step_deg, smooth_deg=self.smooth_deg, tol=DEFAULT_REGION.tol,
+                               criterion=self.criterion)
+
+
+def lmd_grid(config: Config, grid: PlaceGrid) -> PlaceGrid:
+    """The LMD classes: ``grid`` itself (the layout shared with the FPV classes, 10 x 5) with the
+    default counts, else a layout of ``grid_long x grid_short`` cells over the same bbox."""
+    if (config.grid_long, config.grid_short) == (LONG_SIDE_CELLS, SHORT_SIDE_CELLS):
+        return grid
+    return PlaceGrid.from_bbox(grid.bbox, config.grid_long, config.grid_short)
 
 
 def run_name(config: Config) -> str:
@@ -113,7 +131,10 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     log.info("run %s", name)
     log.info("config %s", dataclasses.asdict(config))
     region = config.region
-    common = dict(workspace=config.workspace, data_dir=config.data_dir, tag=config.tag, region=region)
+    fine = lmd_grid(config, grid)
+    tag = config.tag if fine is grid else f"{config.tag}_g{fine.n_cols}x{fine.n_rows}".lstrip("_")  # own data cache
+    grid = fine
+    common = dict(workspace=config.workspace, data_dir=config.data_dir, tag=tag, region=region)
     train_set = build_lmd_dataset(render, grid, fits, config.per_class, config.seed, config.map_size,
                                   noise=config.noise, **common)
 
