@@ -4,6 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 WS      ?= apartment
+PROFILE ?= default
 
 .PHONY: setup test demo up down status schema bench clean
 
@@ -22,8 +23,10 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 	bash tests/conformance/run.sh
 
+# PROFILE: default (three workspaces, 200 test episodes), quick (one workspace, tiny budgets,
+# data/quick), paper (VGG16 at 224 x 224, data/paper; hours without a GPU)
 demo: $(STAMP)
-	$(BIN)/lmdpgn demo
+	$(BIN)/lmdpgn demo --profile $(PROFILE)
 
 up: $(STAMP)
 	$(BIN)/lmdpgn up

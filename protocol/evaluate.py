@@ -1,17 +1,25 @@
-"""Evaluation messages: score a planner on a workspace (the paper's Table I row)."""
+"""Evaluation messages: score a planner on a workspace (the paper's Table I row).
+
+The test episodes are the simulator's seeded starts (episode k of seed s is the same start for
+every planner), ``step_limit`` steps each, success within 0.25 m of the goal (DESIGN section 8).
+"""
 
 from __future__ import annotations
 
 from pydantic import Field
 
-from protocol.common import Message
+from protocol.common import Message, NDArray
 
 
 class ScoreRequest(Message):
-    planner: str = Field(description="random | oracle | teacher | student:<name>")
-    episodes: int = Field(100, ge=1, le=10_000)
-    seed: int = Field(0, ge=0)
-    step_limit: int = Field(50, ge=1, le=1000)
+    planner: str = Field(description="random | oracle | teacher | student:<name> (any student that answers "
+                                     "student/<name>/{ws}/act, a foreign one included)")
+    episodes: int = Field(100, ge=1, le=10_000, description="test episodes; the evaluator also bounds episodes x step_limit")
+    seed: int = Field(0, ge=0, description="seed of the starts (and of the random planner)")
+    step_limit: int = Field(50, ge=1, le=1000, description="steps per episode (the paper's 50)")
+    fpv_size: int = Field(64, ge=16, le=224, description="side of the first-person images given to the teacher, pixels "
+                                                          "(the size it was trained on: 64, or 224 in the paper profile)")
+    trajectories: int = Field(0, ge=0, le=32, description="answer the poses of the first this many episodes")
 
 
 class ScoreReply(Message):
@@ -24,3 +32,8 @@ class ScoreReply(Message):
     mean_final_distance_m: float
     collisions_per_episode: float
     seed: int
+    picture: str | None = Field(None, description="path, on the evaluator's host, of a PNG of the first episodes' "
+                                                  "trajectories on the workspace map (start red, path blue, goal green)")
+    trajectories: list[NDArray] | None = Field(None, max_length=32, description="float64 (T, 3) per episode, the first "
+                                               "ScoreRequest.trajectories episodes: x m, y m, psi deg, world frame, "
+                                               "from the start to the last pose")

@@ -70,8 +70,10 @@ def examples() -> dict[str, BaseModel]:
         distill.DatasetReply(samples=[sample], total=1, next_offset=None),
         student.StudentActRequest(local_maps=_img(1, 11), safe=NDArray.of(np.array([SAFE]))),
         student.StudentActReply(actions=[3], probs=_vec(1, 13)),
-        evaluate.ScoreRequest(planner="oracle", episodes=100, seed=0, step_limit=50),
+        evaluate.ScoreRequest(planner="oracle", episodes=100, seed=0, step_limit=50, fpv_size=64, trajectories=1),
         evaluate.ScoreReply(workspace="apartment", planner="oracle", episodes=100, success_rate=0.98,
-                            success_ci95=(0.93, 0.994), spl=0.91, mean_final_distance_m=0.12, collisions_per_episode=0.0, seed=0),
+                            success_ci95=(0.93, 0.994), spl=0.91, mean_final_distance_m=0.12, collisions_per_episode=0.0, seed=0,
+                            picture="data/eval/apartment/oracle__seed0__n100__steps50.png",
+                            trajectories=[NDArray.of(np.array([[2.0, 1.5, 90.0], [2.0, 2.0, 90.0]]))]),
     ]
     return {type(m).__name__: m for m in ex}

@@ -116,7 +116,7 @@ KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest,
 
 STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply, "any student, any language: local maps to actions")
 
-EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on a workspace", planned=True)
+EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on the fixed, seeded test episodes of a workspace")
 
 ENDPOINTS: list[Endpoint] = [
     ALIVE, HEALTH,

@@ -151,23 +151,39 @@ def _cmd_sim(a):
 
 
 def _cmd_eval(a):
-    from tqdm import tqdm
+    """Score a planner through ``eval/{ws}/score`` when an evaluator is live, else in this process
+    (the same episodes either way); ``--json`` prints the fields of ``episodes.JSON_FIELDS``."""
+    from protocol import keys
+    from protocol.evaluate import ScoreRequest
+    from services.evaluate.episodes import JSON_FIELDS, PlannerFailed, evaluate, make_planner
+    from services.mesh.runtime import alive, ask
 
-    from services.evaluate.episodes import OraclePlanner, RandomPlanner, StudentPlanner, TeacherPlanner, evaluate
-
+    try:
+        req = ScoreRequest(planner=a.planner, episodes=a.episodes, seed=a.seed, step_limit=a.step_limit, fpv_size=a.fpv_size)
+    except ValueError as exc:
+        raise UsageError(f"eval: {exc}") from None
     prefix = _cfg(a).prefix
     with _session(a) as session:
-        if a.planner.startswith("student:"):
-            planner = StudentPlanner(session, a.workspace, a.planner.split(":", 1)[1], prefix)
+        if not a.in_process and alive(session, prefix, "evaluate", timeout=2.0):
+            reply = ask(session, keys.EVAL_SCORE, req, timeout=a.timeout, prefix=prefix, workspace=a.workspace)
+            s = {**reply.model_dump(mode="json", exclude={"trajectories"}), "step_limit": a.step_limit}
         else:
-            planner = {"random": lambda: RandomPlanner(seed=a.seed), "oracle": lambda: OraclePlanner(session, a.workspace, prefix),
-                       "teacher": lambda: TeacherPlanner(session, a.workspace, prefix)}[a.planner]()
-        with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
-            s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
+            from tqdm import tqdm
+
+            planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size)
+            with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
+                try:
+                    s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
+                except PlannerFailed as exc:
+                    print(f"lmdpgn: {exc}", file=sys.stderr)
+                    return 1
+            s["picture"] = None
+    s = {k: s[k] for k in JSON_FIELDS}
     lo, hi = s["success_ci95"]
     return _report(a, s, f"{s['workspace']:<14} {s['planner']:<8} success {100 * s['success_rate']:5.1f}% "
                    f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {s['spl']:.3f}  final {s['mean_final_distance_m']:.2f} m  "
-                   f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})")
+                   f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})"
+                   + (f"\n  picture: {s['picture']}" if s["picture"] else ""))
 
 
 def _train_embedding(a, workspace: str, data_dir: str) -> dict:
@@ -262,43 +278,16 @@ def _cmd_embed(a):
     with _session(a) as session:
         r = jobs.invariance(session, a.workspace, a.places, a.noise, a.seed, _cfg(a).prefix)
     return _report(a, r, f"{a.workspace}: phi agrees across 12 headings at {100 * r['agree_rate']:.1f}% of {r['places']} places "
-                   f"(noise {'on' if a.noise else 'off'}; mean |phi error| {r['mean_abs_phi_error_deg']:.1f} deg)")
+                   f"(noise {'on' if a.noise else 'off'}; mean |phi error| {r['mean_abs_phi_error_deg']:.1f} deg); the canonical "
+                   f"axis stays within 15 deg over {100 * r['move_0_25_within_15']:.1f}% of 0.25 m moves "
+                   f"(median {r['move_0_25_median_deg']:.1f} deg) and {100 * r['move_0_5_within_15']:.1f}% of 0.5 m moves")
 
 
 def _cmd_demo(a):
-    """The main job, end to end on the embedded default (grows with later steps)."""
-    from services.mesh import processes
+    """The main job end to end on the embedded default: services/demo.py."""
+    from services import demo
 
-    cfg = _cfg(a)
-    workspaces = a.workspace or DEFAULT_WORKSPACES
-    processes.up(cfg, workspaces, timeout=120.0)
-    print("mesh up; logs in run/logs/", flush=True)
-    try:
-        _cmd_status(argparse.Namespace(**{**vars(a), "json": False, "timeout": 2.0}))
-        for ws in a.train_embedding:
-            from services.embedding.artefacts import artefact_path
-
-            if all(artefact_path("data/models", ws, k).is_file() for k in ("fpv", "lmd")):
-                print(f"{ws}: embedding models already in data/models/{ws}/ (delete them to retrain)")
-            else:
-                _cmd_train(argparse.Namespace(**{**vars(_defaults("train", "embedding")), **vars(a), "what": "embedding",
-                                                "workspace": ws, "data_dir": "data", "json": False}))
-            _cmd_embed(argparse.Namespace(**{**vars(a), "workspace": ws, "places": 200, "noise": False, "json": False}))
-            if _teacher_matches(ws):
-                print(f"{ws}: teacher already in data/models/{ws}/teacher.npz, trained on the current embedding")
-            else:
-                _cmd_train(argparse.Namespace(**{**vars(_defaults("train", "teacher")), **vars(a), "what": "teacher",
-                                                "workspace": ws, "data_dir": "data", "json": False, "resume": False}))
-        for ws in workspaces:
-            planners = ("oracle", "random") + (("teacher",) if ws in a.train_embedding else ())
-            for planner in planners:
-                _cmd_eval(argparse.Namespace(**{**vars(a), "workspace": ws, "planner": planner, "json": False,
-                                                "step_limit": 50}))
-    finally:
-        if not a.keep:
-            processes.down()
-            print("mesh down")
-    return 0
+    return demo.main(_cfg(a), demo.options_from_args(a))
 
 
 def _teacher_matches(workspace: str, data_dir: str = "data") -> bool:
@@ -385,7 +374,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--step-limit", type=int, default=50)
-    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--fpv-size", type=int, default=64, help="teacher: side of its first-person images, pixels (224 in the paper profile)")
+    s.add_argument("--in-process", action="store_true", help="score here even when an evaluator (alive/evaluate/*) is up")
+    s.add_argument("--timeout", type=float, default=1800.0, help="seconds to wait for the evaluator's answer (default 1800)")
+    s.add_argument("--json", action="store_true", help="print one JSON object (fields: README, \"Scores for scripts\")")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_eval)
 
@@ -452,13 +444,11 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_args(s)
     s.set_defaults(fn=_cmd_embed)
 
-    s = sub.add_parser("demo", allow_abbrev=False, help="the main job end to end on the embedded mesh")
-    s.add_argument("--workspace", nargs="+")
-    s.add_argument("--episodes", type=int, default=100)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--keep", action="store_true", help="leave the mesh running")
-    s.add_argument("--train-embedding", nargs="*", default=["apartment"], metavar="W",
-                   help="workspaces whose place classifiers to train through the mesh if missing (default apartment)")
+    s = sub.add_parser("demo", allow_abbrev=False, help="the main job end to end on the embedded mesh: train, distil, "
+                       "evaluate, report")
+    from services import demo as demo_profiles
+
+    demo_profiles.add_arguments(s)
     _mesh_args(s)
     s.set_defaults(fn=_cmd_demo)
 

@@ -1,10 +1,17 @@
 """Run test episodes of any planner through the mesh and score them (DESIGN section 8).
 
 A planner is anything with ``act(states, observations) -> list[int]`` (a ``Planner``): the
-random planner, the oracle, and later the teacher, the student and any foreign student are
-scored by the same ``evaluate`` function, on the same seeded starts. Episodes run in one batch
-of ``episodes`` resets (ids ``eval.{planner}.{pid}-{seed}-{k}``: the starts depend on the seed
-alone, the tag keeps concurrent evaluations apart), 50 steps, success within 0.25 m of the goal.
+random planner, the oracle, the teacher, the student and any foreign student are scored by the
+same ``evaluate`` function, on the same seeded starts: one reset of ``episodes`` episodes (ids
+``eval.{planner}.{pid}-{seed}-{k}``: the starts depend on the seed alone, the tag keeps concurrent
+evaluations apart), 50 steps, success within 0.25 m of the goal.
+
+Episodes are stepped in batches of at most ``batch`` (by default as many as keep a batch's
+images under 4 MiB, at most 256: 224 x 224 first-person images of 500 episodes would not fit
+in one 64 MiB message). The result does not depend on the batch: every episode draws from its
+own generator, and batches are asked in episode order within a step, so that even the random
+planner's single generator draws in the same order. A planner that fails on the mesh (no reply,
+or an error reply) raises ``PlannerFailed``, which names the planner, its key and the steps done.
 """
 
 from __future__ import annotations
@@ -23,15 +30,29 @@ from protocol.sim import (
     EpisodeState,
     Observations,
     ObserveSpec,
+    RenderRequest,
     ResetRequest,
     StepRequest,
 )
 from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
 from services.evaluate.metrics import summarise
-from services.mesh.runtime import ask
+from services.mesh.runtime import NoReply, RemoteError, ask
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
+
+MAX_BATCH = 256
+"""episodes per step call at most (the simulator takes 1024; 256 is as fast here, bench_sim.py)"""
+MAX_BATCH_BYTES = 4 * 1024 * 1024
+"""images per step call at most, bytes: 256 episodes at 64 x 64, 27 at 224 x 224, whose VGG16
+embedding on a CPU must stay well inside the teacher's 30 s wait for the embedding service (a
+message carries at most 64 MiB)"""
+
+STABLE_FIELDS = ("workspace", "planner", "episodes", "success_rate", "success_ci95", "spl", "mean_final_distance_m",
+                 "collisions_per_episode", "seed")
+"""the fields of ``lmdpgn eval --json`` that scripts may rely on (README, "Scores for scripts")"""
+JSON_FIELDS = STABLE_FIELDS + ("step_limit", "picture")
+"""every field of ``lmdpgn eval --json``, in order"""
 
 
 class Planner(Protocol):
@@ -72,10 +93,17 @@ class OraclePlanner:
     prefix: str | None = None
     name: str = "oracle"
     observe: ObserveSpec = field(default_factory=lambda: NO_IMAGES)
+    timeout: float = 30.0
+    """seconds to wait for each answer"""
+
+    @property
+    def key(self) -> str:
+        """where it answers, without the prefix"""
+        return keys.ORACLE_BEST_ACTION.template.format(workspace=self.workspace)
 
     def act(self, states, obs, index):
         req = BestActionRequest(poses=[s.pose for s in states])
-        reply = ask(self.session, keys.ORACLE_BEST_ACTION, req, timeout=30.0, prefix=self.prefix, workspace=self.workspace)
+        reply = ask(self.session, keys.ORACLE_BEST_ACTION, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
         return reply.actions
 
 
@@ -89,15 +117,21 @@ class TeacherPlanner:
     fpv_size: int = 64
     name: str = "teacher"
     observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
+    timeout: float = 60.0
+    """seconds to wait for each answer"""
 
     def __post_init__(self):
         if self.observe is None:
             self.observe = ObserveSpec(fpv=True, fpv_size=self.fpv_size, local_map=False)
 
+    @property
+    def key(self) -> str:
+        return keys.TEACHER_ACT.template.format(workspace=self.workspace)
+
     def act(self, states, obs, index):
         safe = np.array([s.safe for s in states], dtype=bool)
         req = ActRequest(images=obs.fpv, safe=NDArray.of(safe))
-        return ask(self.session, keys.TEACHER_ACT, req, timeout=60.0, prefix=self.prefix, workspace=self.workspace).actions
+        return ask(self.session, keys.TEACHER_ACT, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace).actions
 
 
 @dataclass
@@ -111,17 +145,55 @@ class StudentPlanner:
     local_map_size: int = 51
     name: str = ""
     observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
+    timeout: float = 60.0
+    """seconds to wait for each answer"""
 
     def __post_init__(self):
         self.name = self.name or f"student:{self.student}"
         if self.observe is None:
             self.observe = ObserveSpec(fpv=False, local_map=True, local_map_size=self.local_map_size)
 
+    @property
+    def key(self) -> str:
+        return keys.STUDENT_ACT.template.format(name=self.student, workspace=self.workspace)
+
     def act(self, states, obs, index):
         safe = np.array([s.safe for s in states], dtype=bool)
         req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe))
-        return ask(self.session, keys.STUDENT_ACT, req, timeout=60.0, prefix=self.prefix, name=self.student,
+        return ask(self.session, keys.STUDENT_ACT, req, timeout=self.timeout, prefix=self.prefix, name=self.student,
                    workspace=self.workspace).actions
+
+
+PLANNERS = "random, oracle, teacher or student:NAME"
+
+
+def make_planner(text: str, session, workspace: str, prefix: str | None = None, seed: int = 0, fpv_size: int = 64,
+                 timeout: float = 60.0) -> Planner:
+    """The planner a name stands for: ``random`` (seeded by ``seed``), ``oracle``, ``teacher`` (first-person
+    images of ``fpv_size`` pixels) or ``student:NAME`` (any student on the mesh). ValueError for any other."""
+    if text == "random":
+        return RandomPlanner(seed=seed)
+    if text == "oracle":
+        return OraclePlanner(session, workspace, prefix, timeout=timeout)
+    if text == "teacher":
+        return TeacherPlanner(session, workspace, prefix, fpv_size=fpv_size, timeout=timeout)
+    if text.startswith("student:"):
+        name = text.split(":", 1)[1]
+        keys.check_param("student name", name)
+        return StudentPlanner(session, workspace, name, prefix, timeout=timeout)
+    raise ValueError(f"planner {text!r} is not one of {PLANNERS}")
+
+
+class PlannerFailed(RuntimeError):
+    """A planner on the mesh gave no usable answer in the middle of a run."""
+
+    def __init__(self, planner: Planner, steps: int, step_limit: int, cause: Exception):
+        key = getattr(planner, "key", "its key")
+        verb = "failed" if isinstance(cause, RemoteError) else "stopped answering"
+        super().__init__(f"planner {planner.name} {verb} on {key} after {steps} of {step_limit} steps: {cause}")
+        self.planner = planner.name
+        self.steps = steps
+        self.cause = cause
 
 
 def _subset(obs: Observations, index: list[int]) -> Observations:
@@ -146,33 +218,79 @@ def _tag(name: str) -> str:
     return f"eval.{re.sub(r'[^A-Za-z0-9_]', '_', name)[:16]}.{os.getpid()}"
 
 
-def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
-                 prefix: str | None = None, progress=None) -> list[dict]:
-    """Run ``episodes`` test episodes; return one record per episode (see metrics.py)."""
+def batch_size(observe: ObserveSpec, batch: int | None = None) -> int:
+    """Episodes per step call: ``batch`` if given, else as many as keep the images under
+    ``MAX_BATCH_BYTES``, at most ``MAX_BATCH``."""
+    if batch:
+        return max(1, int(batch))
+    per_episode = (3 * observe.fpv_size ** 2 if observe.fpv else 0) + (3 * observe.local_map_size ** 2 if observe.local_map else 0)
+    return max(1, min(MAX_BATCH, MAX_BATCH_BYTES // max(1, per_episode)))
+
+
+def _start_batches(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int, batch: int,
+                   prefix: str | None) -> list[Observations]:
+    """The first observations, one ``Observations`` per batch of episodes in episode order. When
+    one batch holds them all the reset renders the images; else the reset renders none and each
+    batch's images come from ``sim/{ws}/render`` at its start poses (the same renderer, noise off)."""
+    one = episodes <= batch
     obs = ask(session, keys.SIM_RESET,
-              ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe, tag=_tag(planner.name)),
-              timeout=60.0, prefix=prefix, workspace=workspace)
-    starts = [s.pose for s in obs.states]
+              ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe if one else NO_IMAGES,
+                           tag=_tag(planner.name)), timeout=60.0, prefix=prefix, workspace=workspace)
+    if one:
+        return [obs]
+    out = []
+    needs_images = planner.observe.fpv or planner.observe.local_map
+    for lo in range(0, episodes, batch):
+        states = obs.states[lo:lo + batch]
+        fpv = local_map = None
+        if needs_images:
+            poses = np.array([[s.pose.x, s.pose.y, s.pose.psi] for s in states], dtype=np.float64)
+            r = ask(session, keys.SIM_RENDER, RenderRequest(poses=NDArray.of(poses), observe=planner.observe), timeout=60.0,
+                    prefix=prefix, workspace=workspace)
+            fpv, local_map = r.fpv, r.local_map
+        out.append(Observations(workspace=obs.workspace, states=states, fpv=fpv, local_map=local_map))
+    return out
+
+
+def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
+                 prefix: str | None = None, progress=None, batch: int | None = None) -> list[dict]:
+    """Run ``episodes`` test episodes, stepped in batches of ``batch_size(planner.observe, batch)``;
+    return one record per episode in episode order (see metrics.py). Raises ``PlannerFailed``
+    when the planner does not answer; simulator and oracle failures raise as ``ask`` does."""
+    size = batch_size(planner.observe, batch)
+    batches = _start_batches(session, workspace, planner, episodes, seed, step_limit, size, prefix)
+    starts = [s.pose for b in batches for s in b.states]
     shortest = distances(session, workspace, starts, prefix)
     final: dict[str, EpisodeState] = {}
-    trajectories = {s.episode: [s.pose] for s in obs.states}
-    for _ in range(step_limit):
-        live = [i for i, s in enumerate(obs.states) if not s.done]
-        for i, s in enumerate(obs.states):
-            if s.done:
-                final[s.episode] = s
-        if not live:
+    trajectories = {s.episode: [s.pose] for b in batches for s in b.states}
+    for t in range(step_limit):
+        stepped = False
+        for j, obs in enumerate(batches):
+            live = [i for i, s in enumerate(obs.states) if not s.done]
+            for s in obs.states:
+                if s.done:
+                    final[s.episode] = s
+            if not live:
+                continue
+            sub = _subset(obs, live)
+            try:
+                actions = planner.act(sub.states, sub, live)
+            except (NoReply, RemoteError) as exc:
+                raise PlannerFailed(planner, t, step_limit, exc) from None
+            obs = ask(session, keys.SIM_STEP, StepRequest(episodes=[s.episode for s in sub.states], actions=actions,
+                                                          observe=planner.observe),
+                      timeout=60.0, prefix=prefix, workspace=workspace)
+            batches[j] = obs
+            stepped = True
+            for s in obs.states:
+                trajectories[s.episode].append(s.pose)
+        if not stepped:
             break
-        sub = _subset(obs, live)
-        actions = planner.act(sub.states, sub, live)
-        obs = ask(session, keys.SIM_STEP, StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe),
-                  timeout=60.0, prefix=prefix, workspace=workspace)
-        for s in obs.states:
-            trajectories[s.episode].append(s.pose)
         if progress is not None:
             progress(1)
-    for s in obs.states:
-        final[s.episode] = s
+    for obs in batches:
+        for s in obs.states:
+            final[s.episode] = s
     ordered = [final[e] for e in trajectories]
     end_d = distances(session, workspace, [s.pose for s in ordered], prefix)
     records = []
@@ -187,8 +305,8 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
 
 
 def evaluate(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
-             prefix: str | None = None, progress=None) -> tuple[dict, list[dict]]:
+             prefix: str | None = None, progress=None, batch: int | None = None) -> tuple[dict, list[dict]]:
     """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records."""
-    records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress)
+    records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress, batch)
     summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit}
     return summary, records

@@ -51,6 +51,7 @@ SERVICES: list[ServiceRow] = [
     ServiceRow("distill", "kd", "services.distill.service:run", "transfer module: the distillation data set"),
     ServiceRow("student", "student", "services.student.service:run", "a student MLP on local map descriptors",
                up_args=lambda ws: ["--name", "mlp"], hint="student --name NAME"),
+    ServiceRow("evaluate", "eval", "services.evaluate.service:run", "scores any planner on the fixed test episodes (Table I)"),
 ]
 
 

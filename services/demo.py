@@ -1,0 +1,554 @@
+"""``lmdpgn demo --profile NAME`` (``make demo PROFILE=NAME``): the main job end to end.
+
+On the embedded default it starts the router and every service of the table
+(services/mesh/table.py) in the background, then for each workspace trains the place classifiers,
+the NNQL teacher, collects the distillation data set (``lmdpgn distill``) and trains the student
+MLP, scores every planner through ``eval/{ws}/score`` on the same seeded test episodes, prints
+the paper's Table I for our workspaces, writes the report (``runs/<timestamp>/``, services/
+evaluate/report.py) and stops every service it started, also on Ctrl-C or SIGTERM.
+
+- Each stage prints one line with its time. Training stages run the real ``lmdpgn`` commands in
+  this process (their arguments are printed to the log, ``{run_dir}/logs/demo.log``, which also
+  holds every log line; the console shows warnings only, all with ``-v``).
+- Artefacts that exist and match are reused: classifiers of the profile's backbone and image
+  size, a finished teacher trained on the classifier now on disk (``cli._teacher_matches``), a
+  data set newer than its teacher with the profile's episodes (a shorter one is resumed), a
+  student newer than its data set. Anything else is retrained. A data set older than its teacher
+  is moved aside (``samples.stale-<time>.npz``), never deleted. Every artefact is written
+  atomically, so a stage cut short by Ctrl-C leaves the last finished one in place.
+- A profile's artefacts live in its own data folder (``data``, ``data/quick``, ``data/paper``):
+  the quick profile never overwrites the default's models.
+- The demo refuses to start when a process of its plan already runs from its run folder (a
+  ``make up`` mesh there serves another data folder): ``make down`` first, or give it its own
+  ``--run-dir``, ``--connect`` and ``--prefix``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger("lmdpgn.demo")
+
+TEST_STEP_LIMIT = 50
+"""steps per test episode (the paper's)"""
+PICTURE_STARTS = 3
+"""starts drawn per workspace in the report's trajectory pictures"""
+CORE_PLANNERS = ("random", "teacher", "student:mlp", "oracle")
+"""scored on every workspace, in the order of the report's columns"""
+
+
+@dataclass(frozen=True)
+class Profile:
+    """What one demo run trains and scores."""
+
+    name: str
+    """the profile's name (``--profile``)"""
+    about: str
+    """one line for the console"""
+    workspaces: tuple[str, ...]
+    """the workspaces to train and score on"""
+    test_episodes: int
+    """test episodes per planner and workspace (50 steps each, the same starts for every planner)"""
+    data_dir: str
+    """the profile's own folder of models, data sets and training runs"""
+    fpv_backbone: str = "small"
+    """the first-person classifier: "small" (CPU) or "vgg16" (the paper's)"""
+    fpv_size: int = 64
+    """side of the first-person images, pixels, for the classifier, the teacher, the transfer module
+    and the evaluation alike"""
+    embedding_args: tuple[str, ...] = ()
+    """further flags of ``lmdpgn train embedding``"""
+    teacher_args: tuple[str, ...] = ()
+    """further flags of ``lmdpgn train teacher``"""
+    distill_episodes: int = 1024
+    """episodes the transfer module rolls out (``lmdpgn distill --episodes``)"""
+    student_args: tuple[str, ...] = ()
+    """further flags of ``lmdpgn train student``"""
+    invariance_places: int = 200
+    """places of the invariance measurement of the local map descriptor (0: skip it)"""
+    wants_gpu: bool = False
+    """says so when no GPU is present"""
+
+
+PROFILES: dict[str, Profile] = {
+    "default": Profile(
+        "default", "the three built-in workspaces, the trainers' own defaults, 200 test episodes",
+        workspaces=("apartment", "office", "house"), test_episodes=200, data_dir="data"),
+    "quick": Profile(
+        "quick", "one workspace, tiny budgets (a smoke run: the numbers mean nothing), 50 test episodes",
+        workspaces=("apartment",), test_episodes=50, data_dir="data/quick",
+        embedding_args=("--fpv-epochs", "1", "--fpv-per-class", "2", "--fpv-val-per-class", "1",
+                        "--lmd-epochs", "3", "--lmd-per-class", "40", "--lmd-val-per-class", "4"),
+        teacher_args=("--episodes", "1024"), distill_episodes=128, student_args=("--epochs", "3"), invariance_places=0),
+    "paper": Profile(
+        "paper", "the paper's setting: VGG16 on 224 x 224 first-person images, more episodes (hours without a GPU)",
+        workspaces=("apartment", "office", "house"), test_episodes=500, data_dir="data/paper", fpv_backbone="vgg16",
+        fpv_size=224, distill_episodes=4096, wants_gpu=True),
+}
+
+
+@dataclass
+class Options:
+    """One demo run: a profile and where things go."""
+
+    profile: Profile
+    workspaces: tuple[str, ...] = ()
+    """default: the profile's"""
+    episodes: int = 0
+    """test episodes; 0: the profile's"""
+    seed: int = 0
+    """seed of the test episodes (the training seeds are the trainers' defaults)"""
+    data_dir: str = ""
+    """default: the profile's"""
+    run_dir: str = "run"
+    """pid files and logs of the services it starts"""
+    runs_dir: str = "runs"
+    """reports go to {runs_dir}/<timestamp>/, {runs_dir}/latest links the newest"""
+    planners: tuple[str, ...] = ()
+    """planners scored besides random, teacher, student:mlp and oracle (e.g. a foreign student:NAME)"""
+    keep: bool = False
+    """leave the services running"""
+    verbose: bool = False
+    """every log line on the console too"""
+    start_timeout_s: float = 180.0
+    """seconds for the mesh to come up"""
+
+    def __post_init__(self):
+        self.workspaces = tuple(self.workspaces or self.profile.workspaces)
+        self.episodes = int(self.episodes or self.profile.test_episodes)
+        self.data_dir = self.data_dir or self.profile.data_dir
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``demo`` subcommand's flags (the mesh flags are the CLI's)."""
+    p.add_argument("--profile", choices=sorted(PROFILES), default="default",
+                   help="; ".join(f"{name}: {prof.about}" for name, prof in PROFILES.items()))
+    p.add_argument("--workspace", nargs="+", help="workspaces to train and score (default: the profile's)")
+    p.add_argument("--episodes", type=int, default=0, help="test episodes per planner (default: the profile's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the test episodes (default 0)")
+    p.add_argument("--planner", nargs="+", default=[], metavar="P", help="more planners to score, e.g. student:NAME of a "
+                   "foreign student already on the mesh")
+    p.add_argument("--data-dir", help="models, data sets and training runs (default: the profile's, data or data/PROFILE)")
+    p.add_argument("--run-dir", default="run", help="pid files and logs of the services (default run)")
+    p.add_argument("--runs-dir", default="runs", help="reports: RUNS/<timestamp>/ and RUNS/latest (default runs)")
+    p.add_argument("--keep", action="store_true", help="leave the mesh running")
+
+
+def options_from_args(a: argparse.Namespace) -> Options:
+    return Options(profile=PROFILES[a.profile], workspaces=tuple(a.workspace or ()), episodes=a.episodes, seed=a.seed,
+                   data_dir=a.data_dir or "", run_dir=a.run_dir, runs_dir=a.runs_dir, planners=tuple(a.planner),
+                   keep=a.keep, verbose=bool(getattr(a, "verbose", False)))
+
+
+class DemoError(RuntimeError):
+    """A stage failed: one sentence naming it."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stage stopped early on SIGINT or SIGTERM (its checkpoint is kept)."""
+
+
+@dataclass
+class Stages:
+    """One console line per stage, with its time; kept for the report."""
+
+    t0: float = field(default_factory=time.monotonic)
+    done: list[tuple[str, float, str]] = field(default_factory=list)
+
+    def line(self, name: str, seconds: float, detail: str = "") -> None:
+        self.done.append((name, seconds, detail))
+        print(f"{seconds:7.1f} s  {name:<28} {detail}".rstrip(), flush=True)
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        """``with stages.stage(name) as say: ...; say(detail)`` prints the line when the block ends."""
+        t = time.monotonic()
+        detail = [""]
+        try:
+            yield lambda text: detail.__setitem__(0, text)
+        except KeyboardInterrupt:
+            self.line(name, time.monotonic() - t, "interrupted")
+            raise
+        except Exception:
+            self.line(name, time.monotonic() - t, "FAILED")
+            raise
+        self.line(name, time.monotonic() - t, detail[0])
+
+
+# -- the mesh ------------------------------------------------------------------------------------
+
+def service_plan(workspaces: list[str], data_dir: str) -> list[tuple[str, str, list[str]]]:
+    """(process name, service name, lmdpgn arguments) of every service of the table, serving
+    ``data_dir`` (the simulator ignores it)."""
+    from services.mesh import table
+
+    return [(r.name, r.name, ["serve", r.name, *r.up_args(list(workspaces)), "--data-dir", data_dir])
+            for r in table.SERVICES if r.in_up]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # our own exited child is a zombie until reaped
+        return os.waitpid(pid, os.WNOHANG) == (0, 0)
+    except ChildProcessError:
+        return True
+
+
+def _pid(run_dir: Path, name: str) -> int | None:
+    try:
+        return int((run_dir / f"{name}.pid").read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def running(run_dir: Path, names: list[str]) -> list[str]:
+    """The names of ``names`` whose pid file in ``run_dir`` belongs to a live process."""
+    return [n for n in names if (pid := _pid(run_dir, n)) is not None and _alive(pid)]
+
+
+def stop(run_dir: Path, names: list[str], grace_s: float = 10.0) -> list[str]:
+    """SIGTERM (then SIGKILL after ``grace_s``) the processes of ``names`` only, router last."""
+    stopped = []
+    for name in sorted(names, key=lambda n: n == "router"):
+        pid = _pid(run_dir, name)
+        if pid is None:
+            continue
+        if _alive(pid):
+            os.kill(pid, signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            while _alive(pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+            stopped.append(name)
+        (run_dir / f"{name}.pid").unlink(missing_ok=True)
+    return stopped
+
+
+def _mesh_argv(cfg) -> list[str]:
+    out = []
+    if cfg.connect:
+        out += ["--connect", ",".join(cfg.connect)]
+    if cfg.prefix:
+        out += ["--prefix", cfg.prefix]
+    if cfg.config_file:
+        out += ["--zenoh-config", cfg.config_file]
+    return out
+
+
+# -- stages --------------------------------------------------------------------------------------
+
+def lmdpgn(argv: list[str]) -> dict:
+    """Run one ``lmdpgn`` command (with ``--json``) in this process; its JSON answer."""
+    from services import cli
+
+    log.info("lmdpgn %s", " ".join(argv))
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            code = cli.main(argv)
+    except SystemExit as exc:  # argparse refused the arguments
+        code = exc.code if isinstance(exc.code, int) else 2
+    if code == 3:
+        raise Interrupted(f"`lmdpgn {' '.join(argv[:2])}` stopped early; its checkpoint is kept")
+    if code != 0:
+        raise DemoError(f"`lmdpgn {' '.join(argv)}` exited with {code} (its message is above)")
+    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
+    try:
+        return json.loads(lines[-1]) if lines else {}
+    except json.JSONDecodeError:
+        return {}
+
+
+@dataclass
+class Workspace:
+    """Where the artefacts of one workspace are, and what the demo found or made."""
+
+    name: str
+    data_dir: str
+    curves: list[Path] = field(default_factory=list)
+
+    def path(self, *parts: str) -> Path:
+        return Path(self.data_dir, *parts)
+
+    @property
+    def teacher(self) -> Path:
+        from services.teacher.train import teacher_path
+
+        return teacher_path(self.data_dir, self.name)
+
+    @property
+    def samples(self) -> Path:
+        from services.distill.store import store_path
+
+        return store_path(self.data_dir, self.name)
+
+    @property
+    def student(self) -> Path:
+        from services.student.train import student_path
+
+        return student_path(self.data_dir, self.name, "mlp")
+
+    def curve(self, run_name: str | None) -> None:
+        if run_name:
+            self.curves.append(self.path("runs", run_name, "curve.png"))
+
+
+def _newer(a: Path, b: Path) -> bool:
+    """``a`` was written after ``b`` (both exist)."""
+    return a.stat().st_mtime_ns >= b.stat().st_mtime_ns
+
+
+def embedding_matches(profile: Profile, ws: Workspace) -> bool:
+    """Both classifiers load, the first-person one of the profile's backbone and image size."""
+    from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+
+    try:
+        fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
+        load_artefact(artefact_path(ws.path("models"), ws.name, "lmd"), ws.name, "lmd")
+    except (ArtefactError, FileNotFoundError, OSError):
+        return False
+    return fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
+
+
+def teacher_run(ws: Workspace) -> str | None:
+    from services.teacher.nnql import NNQL, NNQLError
+
+    try:
+        return NNQL.load(ws.teacher)[1].get("run_name")
+    except (NNQLError, OSError):
+        return None
+
+
+def kd_state(profile: Profile, ws: Workspace) -> str:
+    """``missing``, ``stale`` (older than its teacher), ``short`` (fewer episodes than the profile's:
+    ``lmdpgn distill`` goes on with it) or ``fresh``."""
+    from services.distill.store import KdStore, StoreError
+
+    if not ws.samples.is_file():
+        return "missing"
+    if not ws.teacher.is_file() or not _newer(ws.samples, ws.teacher):
+        return "stale"
+    try:
+        episodes = int(KdStore.open(ws.data_dir, ws.name).meta.get("episodes", 0))
+    except (StoreError, OSError, ValueError):
+        return "stale"
+    return "fresh" if episodes >= profile.distill_episodes else "short"
+
+
+def student_run(ws: Workspace) -> str | None:
+    """The run name of a student that loads and is newer than its data set, else None."""
+    from services.student.train import StudentError, load_student
+
+    if not (ws.student.is_file() and ws.samples.is_file() and _newer(ws.student, ws.samples)):
+        return None
+    try:
+        return load_student(ws.student, ws.name)[1].get("run_name") or "?"
+    except (StudentError, OSError):
+        return None
+
+
+def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: Stages) -> None:
+    """Embedding, invariance, teacher, data set, student of one workspace: reused or (re)trained."""
+    from services import cli
+
+    common = ["--workspace", ws.name, "--data-dir", ws.data_dir, "--json", *mesh]
+    with stages.stage(f"{ws.name}: embedding") as say:
+        if embedding_matches(profile, ws):
+            say(f"reused {ws.path('models', ws.name)}/{{fpv,lmd}}.pt")
+        else:
+            r = lmdpgn(["train", "embedding", *common, "--fpv-backbone", profile.fpv_backbone,
+                        "--fpv-image-size", str(profile.fpv_size), *profile.embedding_args])
+            say(f"trained: FPV top-1 {r.get('fpv_top1', float('nan')):.3f} (cell {r.get('fpv_cell_top1', float('nan')):.3f}), "
+                f"LMD top-1 {r.get('lmd_top1', float('nan')):.3f}")
+    if profile.invariance_places:
+        with stages.stage(f"{ws.name}: invariance") as say:
+            r = lmdpgn(["embed", "invariance", "--workspace", ws.name, "--places", str(profile.invariance_places), "--json", *mesh])
+            say(f"phi agrees across 12 headings at {100 * r.get('agree_rate', float('nan')):.1f}% of {r.get('places')} places")
+    with stages.stage(f"{ws.name}: teacher") as say:
+        meta_ok = cli._teacher_matches(ws.name, ws.data_dir)
+        if meta_ok:
+            say(f"reused {ws.teacher} (trained on the classifier on disk)")
+        else:
+            r = lmdpgn(["train", "teacher", *common, "--fpv-size", str(profile.fpv_size), *profile.teacher_args])
+            say(f"trained: {r.get('episodes')} episodes, {r.get('centres')} centres")
+        ws.curve(teacher_run(ws))
+    with stages.stage(f"{ws.name}: distill") as say:
+        state = kd_state(profile, ws)
+        if state == "fresh":
+            say(f"reused {ws.samples}")
+        else:
+            if state == "stale":
+                aside = ws.samples.with_name(f"samples.stale-{int(time.time())}.npz")
+                ws.samples.rename(aside)
+                log.info("the data set of %s is older than its teacher: moved to %s", ws.name, aside)
+            r = lmdpgn(["distill", *common, "--episodes", str(profile.distill_episodes), "--fpv-size", str(profile.fpv_size)])
+            say(f"{r.get('raw_samples')} samples ({r.get('merged_samples')} merged) from {r.get('episodes')} episodes"
+                + (" (the stale one moved aside)" if state == "stale" else ""))
+    with stages.stage(f"{ws.name}: student") as say:
+        run = student_run(ws)
+        if run:
+            say(f"reused {ws.student}")
+        else:
+            r = lmdpgn(["train", "student", *common, "--name", "mlp", *profile.student_args])
+            run = Path(r.get("run_dir", "")).name or None
+            say(f"trained on {r.get('samples')} samples: held-out agreement with the teacher {100 * r.get('val_agreement', 0):.1f}%")
+        ws.curve(run)
+
+
+def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Stages) -> tuple[dict, list]:
+    """One planner through ``eval/{ws}/score``: (the ``eval --json`` entry, its first trajectories)."""
+    from protocol import keys
+    from protocol.evaluate import ScoreRequest
+    from services.evaluate.episodes import JSON_FIELDS
+    from services.mesh.runtime import ask
+
+    with stages.stage(f"{workspace}: score {planner}") as say:
+        req = ScoreRequest(planner=planner, episodes=opts.episodes, seed=opts.seed, step_limit=TEST_STEP_LIMIT,
+                           fpv_size=opts.profile.fpv_size, trajectories=PICTURE_STARTS)
+        reply = ask(session, keys.EVAL_SCORE, req, timeout=3600.0, prefix=cfg.prefix, workspace=workspace)
+        entry = {**reply.model_dump(mode="json", exclude={"trajectories"}), "step_limit": TEST_STEP_LIMIT}
+        entry = {k: entry[k] for k in JSON_FIELDS}
+        lo, hi = entry["success_ci95"]
+        say(f"success {100 * entry['success_rate']:5.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]  SPL {entry['spl']:.3f}  "
+            f"({entry['episodes']} episodes)")
+    return entry, [t.to_numpy() for t in reply.trajectories or []]
+
+
+# -- the run -------------------------------------------------------------------------------------
+
+def _logging(run_dir: Path, verbose: bool) -> logging.Handler:
+    """Every log line to ``{run_dir}/logs/demo.log``; the console keeps warnings (all with -v)."""
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(run_dir / "logs" / "demo.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    for h in root.handlers:
+        if h is not handler and isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
+            h.setLevel(logging.DEBUG if verbose else logging.WARNING)
+    return handler
+
+
+def _gpu_line(profile: Profile) -> str | None:
+    if not profile.wants_gpu:
+        return None
+    import torch
+
+    if torch.cuda.is_available():
+        return "a GPU is present, but the trainers run on the CPU: this profile takes hours"
+    return "no GPU: the paper profile trains VGG16 on 224 x 224 images on the CPU, which takes many hours; going on"
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def main(cfg, opts: Options) -> int:
+    """Run the demo; 0 when every stage finished, 1 when one failed, 130 when interrupted."""
+    from services.mesh import processes
+    from services.mesh.config import open_session
+    from services.mesh.runtime import NoReply, RemoteError
+
+    profile = opts.profile
+    run_dir = Path(opts.run_dir)
+    handler = _logging(run_dir, opts.verbose)
+    plan = service_plan(list(opts.workspaces), opts.data_dir)
+    names = ["router"] + [n for n, _, _ in plan]
+    busy = running(run_dir, names)
+    if busy:
+        print(f"lmdpgn demo: {', '.join(busy)} already run from {run_dir}/ (perhaps `make up`, serving another data folder): "
+              "stop them with `make down`, or give the demo its own --run-dir, --connect and --prefix", file=sys.stderr)
+        return 2
+    print(f"demo, profile {profile.name}: {profile.about}", flush=True)
+    print(f"workspaces {' '.join(opts.workspaces)}; data in {opts.data_dir}/; reports in {opts.runs_dir}/; "
+          f"logs in {run_dir}/logs/", flush=True)
+    stages = Stages()
+    previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    started = False
+    code = 0
+    try:
+        if (gpu := _gpu_line(profile)) is not None:
+            print(gpu, flush=True)
+        with stages.stage("mesh up") as say:
+            started = True
+            processes.up(cfg, list(opts.workspaces), timeout=opts.start_timeout_s, run_dir=run_dir, services=plan)
+            say(", ".join(names))
+        mesh = _mesh_argv(cfg)
+        spaces = [Workspace(w, opts.data_dir) for w in opts.workspaces]
+        for ws in spaces:
+            train_workspace(profile, ws, mesh, stages)
+        entries, trajectories, maps = [], {}, {}
+        session = open_session(cfg)
+        try:
+            from protocol import keys
+            from protocol.sim import InfoRequest
+            from services.evaluate.pictures import MapView
+            from services.mesh.runtime import ask
+
+            for ws in spaces:
+                maps[ws.name] = MapView.from_info(ask(session, keys.SIM_INFO, InfoRequest(), timeout=30.0, prefix=cfg.prefix,
+                                                      workspace=ws.name))
+                for planner in CORE_PLANNERS + tuple(p for p in opts.planners if p not in CORE_PLANNERS):
+                    try:
+                        entry, traj = score(session, cfg, opts, ws.name, planner, stages)
+                    except (NoReply, RemoteError) as exc:
+                        if planner in CORE_PLANNERS:
+                            raise DemoError(f"scoring {planner} on {ws.name}: {exc}") from None
+                        stages.line(f"{ws.name}: score {planner}", 0.0, f"not scored: {exc}")
+                        continue
+                    entries.append(entry)
+                    trajectories[(ws.name, planner)] = traj
+        finally:
+            session.close()
+        from services.evaluate import report
+
+        with stages.stage("report") as say:
+            out = report.write_report(opts.runs_dir, entries, maps=maps, trajectories=trajectories,
+                                      curves=[c for ws in spaces for c in ws.curves], stages=stages.done,
+                                      about={"profile": profile.name, "seed": opts.seed, "episodes": opts.episodes,
+                                             "step_limit": TEST_STEP_LIMIT, "data_dir": opts.data_dir})
+            say(f"{out / 'report.md'} ({Path(opts.runs_dir) / 'latest'} links it)")
+        print("\n" + report.table_i_markdown(entries), flush=True)
+    except KeyboardInterrupt as exc:
+        print(f"\ninterrupted ({exc or 'Ctrl-C'}): every finished artefact is kept; run the demo again to go on", flush=True)
+        code = 130
+    except (DemoError, NoReply, RemoteError) as exc:
+        print(f"lmdpgn demo: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if started and not opts.keep:
+            previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not leave services behind
+            try:
+                t = time.monotonic()
+                stopped = stop(run_dir, names)
+                stages.line("mesh down", time.monotonic() - t, ", ".join(stopped))
+            finally:
+                signal.signal(signal.SIGINT, previous_int)
+        elif started:
+            how = "`lmdpgn down`" if run_dir == Path("run") else f"SIGTERM to the pids in {run_dir}/*.pid"
+            print(f"mesh left running (--keep): stop it with {how}", flush=True)
+        signal.signal(signal.SIGTERM, previous_term)
+        print(f"{time.monotonic() - stages.t0:7.1f} s  total", flush=True)
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    return code
+
+
+__all__ = ["PROFILES", "Profile", "Options", "main", "add_arguments", "options_from_args"]

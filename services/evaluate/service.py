@@ -1,0 +1,142 @@
+"""The evaluator on the mesh: ``eval/{ws}/score`` scores any planner that answers on the mesh.
+
+A request names the planner (``random``, ``oracle``, ``teacher`` or ``student:NAME``, a foreign
+student included) and the test episodes: the simulator's seeded starts, the same for every
+planner, ``step_limit`` steps (50), success within 0.25 m of the goal. The reply is the row of
+Table I (the fields of ``lmdpgn eval --json``), the path of a picture of the first episodes'
+trajectories (``{data_dir}/eval/{ws}/{planner}__seed{s}__n{episodes}__steps{limit}.png``) and,
+when asked, their poses.
+
+- The cost is checked before any work: at most ``MAX_EPISODES`` episodes (one reset of the
+  simulator) and ``MAX_EPISODE_STEPS`` episodes x steps.
+- A planner that stops answering (nothing serves its key any more, or no reply within
+  ``planner_timeout_s``) or answers an error is ``not_ready``, naming the planner, its key and
+  the steps done: the request never hangs on it.
+- Scoring runs in the endpoint's own worker thread (services/mesh/runtime.py), so that the
+  service's ``health`` answers while a scoring runs. Requests are scored one at a time.
+
+Wiring only: the episodes are episodes.py, the numbers metrics.py, the picture pictures.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from protocol import keys
+from protocol.common import NDArray
+from protocol.evaluate import ScoreReply, ScoreRequest
+from protocol.sim import InfoRequest
+from services.evaluate.episodes import PlannerFailed, evaluate, make_planner
+from services.evaluate.pictures import MapView, Panel, draw_panels, episode_title
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+
+log = logging.getLogger("lmdpgn.evaluate")
+
+MAX_EPISODES = 1024
+"""episodes per request: the simulator starts at most this many in one reset, and one reset is
+what makes the starts the same for every planner"""
+MAX_EPISODE_STEPS = 1024 * 50
+"""episodes x step_limit per request (1024 episodes of the paper's 50 steps)"""
+PICTURE_EPISODES = 4
+"""episodes drawn in the picture (the first ones, side by side)"""
+
+
+class Evaluator:
+    def __init__(self, session, prefix: str | None = None, data_dir: str | Path = "data", planner_timeout_s: float = 60.0):
+        self.session = session
+        self.prefix = prefix
+        self.data_dir = Path(data_dir)
+        self.planner_timeout_s = planner_timeout_s
+        """seconds to wait for each answer of a planner before it counts as stopped"""
+        self.on_new_workspace = lambda ws: None
+        self._seen: set[str] = set()
+
+    def check(self, req: ScoreRequest) -> None:
+        """Refuse a request before any work: its cost."""
+        if req.episodes > MAX_EPISODES:
+            raise ServiceError("bad_request", f"{req.episodes} episodes is more than {MAX_EPISODES}, the most the simulator "
+                               "starts in one reset (the same starts for every planner need one reset)", "episodes")
+        cost = req.episodes * req.step_limit
+        if cost > MAX_EPISODE_STEPS:
+            raise ServiceError("bad_request", f"episodes x step_limit = {req.episodes} x {req.step_limit} = {cost} is over the "
+                               f"limit of {MAX_EPISODE_STEPS} episode-steps per request; ask for fewer episodes or steps")
+
+    def _map(self, workspace: str) -> MapView:
+        try:
+            info = ask(self.session, keys.SIM_INFO, InfoRequest(include_grid=True), timeout=10.0, prefix=self.prefix,
+                       workspace=workspace)
+        except NoReply:
+            raise ServiceError("not_ready", f"no simulator answers for {workspace!r}: start "
+                               f"`lmdpgn serve sim --workspace {workspace}`") from None
+        except RemoteError as exc:
+            code = "not_found" if exc.code.value == "not_found" else "not_ready"
+            raise ServiceError(code, f"simulator: {exc.error.message}") from None
+        return MapView.from_info(info)
+
+    def score(self, req: ScoreRequest, workspace: str) -> ScoreReply:
+        self.check(req)
+        try:
+            planner = make_planner(req.planner, self.session, workspace, self.prefix, seed=req.seed, fpv_size=req.fpv_size,
+                                   timeout=self.planner_timeout_s)
+        except ValueError as exc:
+            raise ServiceError("bad_request", str(exc), "planner") from None
+        view = self._map(workspace)
+        log.info("scoring %s on %s: %d episodes, seed %d, %d steps", req.planner, workspace, req.episodes, req.seed,
+                 req.step_limit)
+        try:
+            summary, records = evaluate(self.session, workspace, planner, req.episodes, req.seed, req.step_limit, self.prefix)
+        except PlannerFailed as exc:
+            raise ServiceError("not_ready", str(exc)) from None
+        except NoReply as exc:
+            raise ServiceError("not_ready", f"scoring {req.planner} on {workspace!r} needs the simulator and the oracle: {exc}") from None
+        except RemoteError as exc:
+            code = "not_found" if exc.code.value == "not_found" else "not_ready"
+            raise ServiceError(code, f"scoring {req.planner} on {workspace!r}: {exc}") from None
+        if workspace not in self._seen:
+            self._seen.add(workspace)
+            self.on_new_workspace(workspace)
+        log.info("%s on %s: success %.3f, SPL %.3f", req.planner, workspace, summary["success_rate"], summary["spl"])
+        return ScoreReply(**{k: summary[k] for k in ("workspace", "planner", "episodes", "success_rate", "success_ci95", "spl",
+                                                     "mean_final_distance_m", "collisions_per_episode", "seed")},
+                          picture=self._picture(view, req, workspace, records),
+                          trajectories=[NDArray.of(np.asarray(r["trajectory"], dtype=np.float64))
+                                        for r in records[:req.trajectories]] or None)
+
+    def _picture(self, view: MapView, req: ScoreRequest, workspace: str, records: list[dict]) -> str | None:
+        """Draw the first episodes; a picture that cannot be written is logged, not an error (the
+        scores are the answer)."""
+        slug = re.sub(r"[^A-Za-z0-9_.-]", "_", req.planner)
+        path = self.data_dir / "eval" / workspace / f"{slug}__seed{req.seed}__n{req.episodes}__steps{req.step_limit}.png"
+        panels = [Panel(np.asarray(r["trajectory"]), episode_title(f"{req.planner}, episode {i}", r))
+                  for i, r in enumerate(records[:PICTURE_EPISODES])]
+        try:
+            draw_panels(path, view, [panels], title=f"{req.planner} on {workspace}, seed {req.seed}")
+        except (OSError, ValueError) as exc:
+            log.warning("could not draw %s: %s", path, exc)
+            return None
+        return str(path.resolve())
+
+
+def serve_evaluator(svc: Service, evaluator: Evaluator) -> None:
+    """Declare ``eval/{ws}/score`` (every workspace) on ``svc``."""
+    evaluator.on_new_workspace = lambda ws: svc.workspaces.append(ws)
+    svc.serve(keys.EVAL_SCORE, evaluator.score)
+
+
+def main(cfg: MeshConfig, data_dir: str = "data") -> int:
+    session = open_session(cfg)
+    evaluator = Evaluator(session, cfg.prefix, data_dir)
+    with Service(session, "evaluate", prefix=cfg.prefix) as svc:
+        serve_evaluator(svc, evaluator)
+        wait_for_signal()
+    return 0
+
+
+def run(cfg: MeshConfig, args) -> int:
+    """``lmdpgn serve evaluate [--data-dir D]`` (services/mesh/table.py)."""
+    return main(cfg, data_dir=args.data_dir)
