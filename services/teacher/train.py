@@ -76,8 +76,10 @@ class Config:
     """steps per training episode (the paper's setup)"""
     h: float = 0.2
     """NNQL bandwidth: a state farther than h (L2, embedding units) from every centre is a new centre"""
-    k: int = 4
-    """NNQL neighbours that vote"""
+    k: int = 2
+    """NNQL neighbours that vote (benchmarks/ablate_teacher.py, test success: house, training seed 1,
+    k=4 75.0 % -> k=2 96.5 %; office, seed 2, 82.0 % -> 98.5 %: four neighbours blur the values
+    of places whose embeddings are close but whose best actions differ)"""
     kernel: Literal["gaussian", "uniform"] = "gaussian"
     """NNQL kernel over the k nearest centres"""
     alpha: float = 0.1
