@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
+import os
+
 import pytest
 
-from services.mesh.config import open_session
+from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service
 from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
@@ -17,3 +20,33 @@ def sim(router, mesh_cfg):
     with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
         serve_simulator(svc, simulator)
         yield simulator
+
+
+@pytest.fixture(scope="module")
+def module_router():
+    """(config, session) of a router on a free loopback port, for a whole module (opening one takes
+    about 0.5 s here): modules with many tests share it through ``one_router_per_module``."""
+    from tests.conftest import free_port
+
+    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"])
+    session = open_session(MeshConfig(listen=cfg.connect, prefix="unused"), mode="router")
+    yield cfg, session
+    session.close()
+
+
+def one_router_per_module(label: str):
+    """``(mesh_cfg, router)`` fixtures for a module to assign at its top level: they override
+    tests/conftest.py's so that the module's tests share ``module_router``, each still with a
+    fresh key prefix of its own."""
+    count = itertools.count()
+
+    @pytest.fixture
+    def mesh_cfg(module_router):
+        cfg, _ = module_router
+        return MeshConfig(connect=cfg.connect, prefix=f"{label}{os.getpid()}-{next(count)}")
+
+    @pytest.fixture
+    def router(module_router):
+        return module_router[1]
+
+    return mesh_cfg, router

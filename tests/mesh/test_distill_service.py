@@ -11,7 +11,6 @@ One router serves the module; each test has its own key prefix, service and data
 
 from __future__ import annotations
 
-import itertools
 import os
 
 import numpy as np
@@ -25,34 +24,15 @@ from protocol.mesh import HealthRequest
 from services.distill.merge import merge
 from services.distill.service import Datasets, serve_datasets
 from services.distill.store import KdStore, store_path
-from services.mesh.config import MeshConfig, open_session
+from services.mesh.config import open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ask, call, wait_for
 from services.student import jobs
-from tests.conftest import free_port
+from tests.mesh.conftest import one_router_per_module
 
 WS = "apartment"
 
 
-@pytest.fixture(scope="module")
-def module_router():
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"])
-    session = open_session(MeshConfig(listen=cfg.connect, prefix="unused"), mode="router")
-    yield cfg, session
-    session.close()
-
-
-_tests = itertools.count()
-
-
-@pytest.fixture
-def mesh_cfg(module_router):
-    cfg, _ = module_router
-    return MeshConfig(connect=cfg.connect, prefix=f"distill{os.getpid()}-{next(_tests)}")
-
-
-@pytest.fixture
-def router(module_router):
-    return module_router[1]
+mesh_cfg, router = one_router_per_module("distill")
 
 
 @pytest.fixture

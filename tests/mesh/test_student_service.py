@@ -13,7 +13,6 @@ One router serves the module; each test has its own key prefix, services and dat
 
 from __future__ import annotations
 
-import itertools
 import os
 from types import SimpleNamespace
 
@@ -28,12 +27,12 @@ from protocol.mesh import HealthRequest
 from protocol.sim import EpisodeState, Observations
 from protocol.student import StudentActRequest
 from services.evaluate.episodes import StudentPlanner
-from services.mesh.config import MeshConfig, open_session
+from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, ServiceError, ask, wait_for
 from services.student.mlp import build_mlp
 from services.student.service import Student, serve_student
 from services.student.train import FORMAT, save_student, student_path
-from tests.conftest import free_port
+from tests.mesh.conftest import one_router_per_module
 
 WS = "apartment"
 NAME = "mlp"
@@ -49,26 +48,7 @@ BEST = np.array([3, 1, 7, 12, 0, 5, 9, 2])
 """the model's best canonical action at each place"""
 
 
-@pytest.fixture(scope="module")
-def module_router():
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"])
-    session = open_session(MeshConfig(listen=cfg.connect, prefix="unused"), mode="router")
-    yield cfg, session
-    session.close()
-
-
-_tests = itertools.count()
-
-
-@pytest.fixture
-def mesh_cfg(module_router):
-    cfg, _ = module_router
-    return MeshConfig(connect=cfg.connect, prefix=f"student{os.getpid()}-{next(_tests)}")
-
-
-@pytest.fixture
-def router(module_router):
-    return module_router[1]
+mesh_cfg, router = one_router_per_module("student")
 
 
 def with_best(best: np.ndarray, seed: int) -> torch.nn.Module:

@@ -12,7 +12,6 @@ test still has its own key prefix, services and data folder.
 
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
 from types import SimpleNamespace
@@ -31,7 +30,7 @@ from services.embedding import train_fpv
 from services.embedding.artefacts import artefact_path
 from services.embedding.places import PlaceGrid
 from services.embedding.service import Embedder, serve_embedder
-from services.mesh.config import MeshConfig, open_session
+from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, ask, wait_for
 from services.sim import render
 from services.sim.workspaces import load_workspace
@@ -39,7 +38,7 @@ from services.teacher.nnql import NNQL
 from services.teacher.ranks import best_safe_action, rank_targets, safe_ranks
 from services.teacher.service import Teacher, serve_teacher
 from services.teacher.train import teacher_path
-from tests.conftest import free_port
+from tests.mesh.conftest import one_router_per_module
 
 WS = "apartment"
 DIM = 600
@@ -48,29 +47,7 @@ POSES = np.array([[2.0 + 0.5 * i, 2.0, 30.0 * i] for i in range(4)])
 """free poses of the apartment: x m, y m, psi deg, world frame"""
 
 
-@pytest.fixture(scope="module")
-def module_router():
-    """(config, session) of a router on a free loopback port, for the whole module."""
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"])
-    session = open_session(MeshConfig(listen=cfg.connect, prefix="unused"), mode="router")
-    yield cfg, session
-    session.close()
-
-
-_tests = itertools.count()
-
-
-@pytest.fixture
-def mesh_cfg(module_router):
-    """Overrides tests/conftest.py's: the module's router, a fresh prefix for each test."""
-    cfg, _ = module_router
-    return MeshConfig(connect=cfg.connect, prefix=f"teacher{os.getpid()}-{next(_tests)}")
-
-
-@pytest.fixture
-def router(module_router):
-    """Overrides tests/conftest.py's: the module's router session (closed with the module)."""
-    return module_router[1]
+mesh_cfg, router = one_router_per_module("teacher")
 
 
 @pytest.fixture(scope="module")
