@@ -9,12 +9,11 @@ and again whenever the file changes; the merged set (merge.py) is computed once 
 from __future__ import annotations
 
 import logging
-import threading
 from pathlib import Path
 
 from protocol import keys
 from protocol.distill import DatasetReply, DatasetRequest
-from services.core.atomic import file_version
+from services.core.reloading import FileCache
 from services.distill.collect import kd_sample
 from services.distill.merge import merge
 from services.distill.store import KdStore, StoreError, store_path
@@ -24,47 +23,45 @@ from services.mesh.runtime import Service, ServiceError, wait_for_signal
 log = logging.getLogger("lmdpgn.distill")
 
 
+def _rows(st: KdStore) -> tuple[list[tuple], list[tuple]]:
+    """(raw rows, merged rows) of a store, each ``(episode, step, lmd, phi, target, safe, merged)``; a
+    merged row carries the id and phi of its first member."""
+    a = st.arrays()
+    raw = [(a["episode"][i], int(a["step"][i]), a["lmd"][i], float(a["phi"][i]), a["target"][i], a["safe"][i], 1)
+           for i in range(len(st))]
+    if not raw:
+        return raw, []
+    m = merge(a["lmd"], a["target"], a["safe"])
+    first: dict[int, int] = {}
+    for i, g in enumerate(m.members):
+        first.setdefault(int(g), i)
+    rows = [(raw[first[g]][0], raw[first[g]][1], m.lmd[g], raw[first[g]][3], m.target[g], m.safe[g], int(m.merged[g]))
+            for g in range(len(m.merged))]
+    return raw, rows
+
+
 class Datasets:
     def __init__(self, data_dir: str | Path = "data"):
         self.data_dir = Path(data_dir)
-        self._cache: dict[str, tuple[float, list[tuple], list[tuple]]] = {}
-        self._lock = threading.Lock()
+        self._files: FileCache[tuple[list[tuple], list[tuple]]] = FileCache()
         self.on_new_workspace = lambda name: None
 
     def samples(self, workspace: str, merged: bool) -> list[tuple]:
         """``(episode, step, lmd, phi, target, safe, merged)`` rows of a workspace's data set."""
         path = store_path(self.data_dir, workspace)
-        with self._lock:
-            try:
-                mtime = file_version(path)
-            except FileNotFoundError:
-                raise ServiceError("not_ready", f"no distillation data for {workspace!r} yet: run "
-                                   f"`lmdpgn distill --workspace {workspace}`") from None
-            hit = self._cache.get(workspace)
-            if hit is None or hit[0] != mtime:
-                try:
-                    st = KdStore.load(path, workspace)
-                except StoreError as exc:
-                    log.warning("%s", exc)
-                    raise ServiceError("not_ready", f"the data set of {workspace!r} cannot be read; collect it again "
-                                       f"with `lmdpgn distill --workspace {workspace}`") from None
-                a = st.arrays()
-                raw = [(a["episode"][i], int(a["step"][i]), a["lmd"][i], float(a["phi"][i]), a["target"][i], a["safe"][i], 1)
-                       for i in range(len(st))]
-                m = merge(a["lmd"], a["target"], a["safe"]) if len(st) else None
-                first = {}
-                if m is not None:
-                    for i, g in enumerate(m.members):
-                        first.setdefault(int(g), i)
-                rows = [] if m is None else [
-                    (raw[first[g]][0], raw[first[g]][1], m.lmd[g], raw[first[g]][3], m.target[g], m.safe[g], int(m.merged[g]))
-                    for g in range(len(m.merged))]
-                new = hit is None
-                self._cache[workspace] = hit = (mtime, raw, rows)
-                log.info("data set of %s: %d raw samples, %d merged", workspace, len(raw), len(rows))
-                if new:
-                    self.on_new_workspace(workspace)
-        return hit[2] if merged else hit[1]
+        try:
+            raw, rows = self._files.get(workspace, path, lambda p: _rows(KdStore.load(p, workspace)))
+        except FileNotFoundError:
+            raise ServiceError("not_ready", f"no distillation data for {workspace!r} yet: run "
+                               f"`lmdpgn distill --workspace {workspace}`") from None
+        except StoreError as exc:
+            log.warning("%s", exc)
+            raise ServiceError("not_ready", f"the data set of {workspace!r} cannot be read; collect it again "
+                               f"with `lmdpgn distill --workspace {workspace}`") from None
+        if self._files.first_time(workspace):
+            log.info("serving the data set of %s: %d raw samples, %d merged", workspace, len(raw), len(rows))
+            self.on_new_workspace(workspace)
+        return rows if merged else raw
 
     def dataset(self, req: DatasetRequest, workspace: str) -> DatasetReply:
         rows = self.samples(workspace, req.merged)

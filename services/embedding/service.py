@@ -8,7 +8,6 @@ or unusable artefact is answered ``not_ready`` with the command that makes it. W
 from __future__ import annotations
 
 import logging
-import threading
 from pathlib import Path
 
 import cv2
@@ -22,7 +21,7 @@ from protocol.embedding import (
     LmdEmbedReply,
     LmdEmbedRequest,
 )
-from services.core.atomic import file_version
+from services.core.reloading import FileCache
 from services.embedding import artefacts
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
@@ -49,29 +48,20 @@ def image_batch(img: Image, field: str) -> np.ndarray:
 class Embedder:
     def __init__(self, data_dir: str | Path):
         self.models_dir = Path(data_dir) / "models"
-        self._loaded: dict[tuple[str, str], tuple[float, artefacts.Artefact]] = {}
-        self._lock = threading.Lock()
+        self._files: FileCache[artefacts.Artefact] = FileCache()
         self.on_new_workspace = lambda name: None
 
     def artefact(self, workspace: str, kind: str) -> artefacts.Artefact:
         path = artefacts.artefact_path(self.models_dir, workspace, kind)
-        with self._lock:
-            try:
-                mtime = file_version(path)
-            except FileNotFoundError:
-                raise ServiceError("not_ready", f"no {kind} model for {workspace!r} at {path}: run "
-                                   f"`lmdpgn train embedding --workspace {workspace}`") from None
-            hit = self._loaded.get((workspace, kind))
-            if hit is not None and hit[0] == mtime:
-                return hit[1]
-            try:
-                art = artefacts.load_artefact(path, workspace, kind)
-            except artefacts.ArtefactError as exc:
-                raise ServiceError("not_ready", f"{exc}; run `lmdpgn train embedding --workspace {workspace}`") from None
-            first = not any(w == workspace for w, _ in self._loaded)
-            self._loaded[(workspace, kind)] = (mtime, art)
-            log.info("loaded %s (%s)", path, art.meta.get("metrics"))
-        if first:
+        try:
+            art = self._files.get((workspace, kind), path, lambda p: artefacts.load_artefact(p, workspace, kind))
+        except FileNotFoundError:
+            raise ServiceError("not_ready", f"no {kind} model for {workspace!r} at {path}: run "
+                               f"`lmdpgn train embedding --workspace {workspace}`") from None
+        except artefacts.ArtefactError as exc:
+            raise ServiceError("not_ready", f"{exc}; run `lmdpgn train embedding --workspace {workspace}`") from None
+        if self._files.first_time(workspace):
+            log.info("serving %s (%s)", path, art.meta.get("metrics"))
             self.on_new_workspace(workspace)
         return art
 

@@ -10,7 +10,6 @@ while the service runs is served without a restart. Wiring only: the logic is ml
 from __future__ import annotations
 
 import logging
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from protocol.actions import NUM_ACTIONS, canonical_to_robot_actions
 from protocol.common import NDArray
 from protocol.embedding import LmdEmbedRequest
 from protocol.student import StudentActReply, StudentActRequest
-from services.core.atomic import file_version
+from services.core.reloading import FileCache
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
 from services.student.mlp import act, canonical_probs
@@ -37,31 +36,23 @@ class Student:
         self.name = name
         self.data_dir = Path(data_dir)
         self.prefix = prefix
-        self._loaded: dict[str, tuple[float, object, dict]] = {}
-        self._lock = threading.Lock()
+        self._files: FileCache[tuple[object, dict]] = FileCache()
         self.on_new_workspace = lambda ws: None
 
     def model(self, workspace: str):
         path = student_path(self.data_dir, workspace, self.name)
-        with self._lock:
-            try:
-                mtime = file_version(path)
-            except FileNotFoundError:
-                raise ServiceError("not_ready", f"student {self.name!r} has no model for {workspace!r} yet: run "
-                                   f"`lmdpgn train student --workspace {workspace} --name {self.name}`") from None
-            hit = self._loaded.get(workspace)
-            if hit is None or hit[0] != mtime:
-                try:
-                    model, meta = load_student(path, workspace)
-                except StudentError as exc:
-                    log.warning("%s", exc)
-                    raise ServiceError("not_ready", f"student {self.name!r} of {workspace!r} cannot be read; retrain it") from None
-                first = hit is None
-                self._loaded[workspace] = hit = (mtime, model, meta)
-                log.info("loaded %s (%s)", path, meta.get("metrics"))
-                if first:
-                    self.on_new_workspace(workspace)
-        return hit[1]
+        try:
+            model, meta = self._files.get(workspace, path, lambda p: load_student(p, workspace))
+        except FileNotFoundError:
+            raise ServiceError("not_ready", f"student {self.name!r} has no model for {workspace!r} yet: run "
+                               f"`lmdpgn train student --workspace {workspace} --name {self.name}`") from None
+        except StudentError as exc:
+            log.warning("%s", exc)
+            raise ServiceError("not_ready", f"student {self.name!r} of {workspace!r} cannot be read; retrain it") from None
+        if self._files.first_time(workspace):
+            log.info("serving %s (%s)", path, meta.get("metrics"))
+            self.on_new_workspace(workspace)
+        return model
 
     def act(self, req: StudentActRequest, name: str, workspace: str) -> StudentActReply:
         safe = req.safe.to_numpy()

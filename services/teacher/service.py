@@ -10,7 +10,6 @@ runs is served without a restart. Wiring only: the logic is nnql.py and ranks.py
 from __future__ import annotations
 
 import logging
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from protocol.actions import NUM_ACTIONS
 from protocol.common import NDArray
 from protocol.embedding import FpvEmbedRequest
 from protocol.teacher import ActReply, ActRequest, RanksReply, RanksRequest
-from services.core.atomic import file_version
+from services.core.reloading import FileCache
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
 from services.teacher.nnql import NNQL, NNQLError
@@ -38,31 +37,22 @@ class Teacher:
         self.session = session
         self.data_dir = Path(data_dir)
         self.prefix = prefix
-        self._loaded: dict[str, tuple[float, NNQL, dict]] = {}
-        self._lock = threading.Lock()
+        self._files: FileCache[tuple[NNQL, dict]] = FileCache()
         self.on_new_workspace = lambda name: None
 
     def model(self, workspace: str) -> tuple[NNQL, dict]:
         path = teacher_path(self.data_dir, workspace)
-        with self._lock:
-            try:
-                mtime = file_version(path)
-            except FileNotFoundError:
-                raise ServiceError("not_ready", f"no teacher for {workspace!r} yet: run "
-                                   f"`lmdpgn train teacher --workspace {workspace}`") from None
-            hit = self._loaded.get(workspace)
-            if hit is not None and hit[0] == mtime:
-                return hit[1], hit[2]
-            try:
-                nnql, meta = NNQL.load(path)
-            except NNQLError as exc:
-                log.warning("cannot load %s: %s", path, exc)
-                raise ServiceError("not_ready", f"the teacher of {workspace!r} cannot be read; retrain it with "
-                                   f"`lmdpgn train teacher --workspace {workspace}`") from None
-            first = workspace not in self._loaded
-            self._loaded[workspace] = (mtime, nnql, meta)
-            log.info("loaded %s: %d centres, %s episodes", path, nnql.n_centres, meta.get("episodes"))
-        if first:
+        try:
+            nnql, meta = self._files.get(workspace, path, NNQL.load)
+        except FileNotFoundError:
+            raise ServiceError("not_ready", f"no teacher for {workspace!r} yet: run "
+                               f"`lmdpgn train teacher --workspace {workspace}`") from None
+        except NNQLError as exc:
+            log.warning("cannot load %s: %s", path, exc)
+            raise ServiceError("not_ready", f"the teacher of {workspace!r} cannot be read; retrain it with "
+                               f"`lmdpgn train teacher --workspace {workspace}`") from None
+        if self._files.first_time(workspace):
+            log.info("serving %s: %d centres, %s episodes", path, nnql.n_centres, meta.get("episodes"))
             self.on_new_workspace(workspace)
         return nnql, meta
 
