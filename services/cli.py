@@ -314,15 +314,6 @@ def _trainer_args(t: argparse.ArgumentParser) -> None:
                     skip=("workspace", "data_dir"))
 
 
-def _defaults(*path: str) -> argparse.Namespace:
-    """The parsed defaults of a subcommand (for commands that run others, like the demo)."""
-    p = build_parser()
-    args = list(path)
-    if path[:1] == ("train",):
-        args += ["--workspace", "x"]
-    return p.parse_args(args)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lmdpgn", description=__doc__, allow_abbrev=False)
     p.add_argument("-v", "--verbose", action="store_true")

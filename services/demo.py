@@ -30,7 +30,6 @@ import contextlib
 import io
 import json
 import logging
-import os
 import signal
 import sys
 import time
@@ -186,59 +185,6 @@ class Stages:
 
 
 # -- the mesh ------------------------------------------------------------------------------------
-
-def service_plan(workspaces: list[str], data_dir: str) -> list[tuple[str, str, list[str]]]:
-    """(process name, service name, lmdpgn arguments) of every service of the table, serving
-    ``data_dir`` (the simulator ignores it)."""
-    from services.mesh import table
-
-    return [(r.name, r.name, ["serve", r.name, *r.up_args(list(workspaces)), "--data-dir", data_dir])
-            for r in table.SERVICES if r.in_up]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # our own exited child is a zombie until reaped
-        return os.waitpid(pid, os.WNOHANG) == (0, 0)
-    except ChildProcessError:
-        return True
-
-
-def _pid(run_dir: Path, name: str) -> int | None:
-    try:
-        return int((run_dir / f"{name}.pid").read_text())
-    except (FileNotFoundError, ValueError):
-        return None
-
-
-def running(run_dir: Path, names: list[str]) -> list[str]:
-    """The names of ``names`` whose pid file in ``run_dir`` belongs to a live process."""
-    return [n for n in names if (pid := _pid(run_dir, n)) is not None and _alive(pid)]
-
-
-def stop(run_dir: Path, names: list[str], grace_s: float = 10.0) -> list[str]:
-    """SIGTERM (then SIGKILL after ``grace_s``) the processes of ``names`` only, router last."""
-    stopped = []
-    for name in sorted(names, key=lambda n: n == "router"):
-        pid = _pid(run_dir, name)
-        if pid is None:
-            continue
-        if _alive(pid):
-            os.kill(pid, signal.SIGTERM)
-            deadline = time.monotonic() + grace_s
-            while _alive(pid) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
-            stopped.append(name)
-        (run_dir / f"{name}.pid").unlink(missing_ok=True)
-    return stopped
-
 
 def _mesh_argv(cfg) -> list[str]:
     out = []
@@ -469,9 +415,9 @@ def main(cfg, opts: Options) -> int:
     profile = opts.profile
     run_dir = Path(opts.run_dir)
     handler = _logging(run_dir, opts.verbose)
-    plan = service_plan(list(opts.workspaces), opts.data_dir)
+    plan = processes.default_services(list(opts.workspaces), opts.data_dir)
     names = ["router"] + [n for n, _, _ in plan]
-    busy = running(run_dir, names)
+    busy = processes.running(run_dir, names)
     if busy:
         print(f"lmdpgn demo: {', '.join(busy)} already run from {run_dir}/ (perhaps `make up`, serving another data folder): "
               "stop them with `make down`, or give the demo its own --run-dir, --connect and --prefix", file=sys.stderr)
@@ -537,7 +483,7 @@ def main(cfg, opts: Options) -> int:
             previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not leave services behind
             try:
                 t = time.monotonic()
-                stopped = stop(run_dir, names)
+                stopped = processes.down(run_dir, names=names)
                 stages.line("mesh down", time.monotonic() - t, ", ".join(stopped))
             finally:
                 signal.signal(signal.SIGINT, previous_int)

@@ -44,10 +44,12 @@ def _running(pid: int) -> bool:
         return True
 
 
-def default_services(workspaces: list[str]) -> list[tuple[str, str, list[str]]]:
+def default_services(workspaces: list[str], data_dir: str | None = None) -> list[tuple[str, str, list[str]]]:
     """(process name, service name on the mesh, lmdpgn arguments) of every service ``up`` starts,
-    from the service table (services/mesh/table.py), in its order."""
-    return [(r.name, r.name, ["serve", r.name, *r.up_args(workspaces)]) for r in table.SERVICES if r.in_up]
+    from the service table (services/mesh/table.py), in its order; with ``data_dir``, each serves
+    that folder (``--data-dir``; the simulator and the oracle ignore it)."""
+    extra = ["--data-dir", data_dir] if data_dir else []
+    return [(r.name, r.name, ["serve", r.name, *r.up_args(list(workspaces)), *extra]) for r in table.SERVICES if r.in_up]
 
 
 def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: Path = RUN_DIR,
@@ -96,11 +98,29 @@ def _check_alive_or_raise(name: str, run_dir: Path, deadline: float, timeout: fl
         raise NoReply(f"{name} is not live after {timeout:g} s; see {log_path}")
 
 
-def down(run_dir: Path = RUN_DIR, grace_s: float = 10.0) -> list[str]:
-    """Stop every process whose pid file is in ``run_dir``; return their names."""
+def pid_of(run_dir: Path, name: str) -> int | None:
+    """The pid in ``run_dir/{name}.pid``, or None without a readable one."""
+    try:
+        return int((run_dir / f"{name}.pid").read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def running(run_dir: Path, names: list[str]) -> list[str]:
+    """The names of ``names`` whose pid file in ``run_dir`` belongs to a live process."""
+    return [n for n in names if (pid := pid_of(run_dir, n)) is not None and _running(pid)]
+
+
+def down(run_dir: Path = RUN_DIR, grace_s: float = 10.0, names: list[str] | None = None) -> list[str]:
+    """Stop every process whose pid file is in ``run_dir`` (only those of ``names``, if given:
+    the demo stops what it started and nothing else); return their names."""
     stopped = []
-    for pid_file in sorted(run_dir.glob("*.pid"), key=lambda p: p.stem == "router"):  # router last
-        pid = int(pid_file.read_text())
+    files = [run_dir / f"{n}.pid" for n in names] if names is not None else list(run_dir.glob("*.pid"))
+    for pid_file in sorted(files, key=lambda p: p.stem == "router"):  # router last
+        pid = pid_of(run_dir, pid_file.stem)
+        if pid is None:
+            pid_file.unlink(missing_ok=True)
+            continue
         if _running(pid):
             os.kill(pid, signal.SIGTERM)
             deadline = time.monotonic() + grace_s
@@ -109,5 +129,5 @@ def down(run_dir: Path = RUN_DIR, grace_s: float = 10.0) -> list[str]:
             if _running(pid):
                 os.kill(pid, signal.SIGKILL)
             stopped.append(pid_file.stem)
-        pid_file.unlink()
+        pid_file.unlink(missing_ok=True)
     return stopped

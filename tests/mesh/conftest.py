@@ -50,3 +50,26 @@ def one_router_per_module(label: str):
         return module_router[1]
 
     return mesh_cfg, router
+
+
+TINY_FPV_SIZE = 32
+"""side of the tiny FPV classifier's images, pixels"""
+
+
+@pytest.fixture(scope="module")
+def fpv_model(tmp_path_factory):
+    """The file of a tiny FPV classifier of the apartment (one image per class, one epoch, 32 px),
+    trained once per module in process, for tests that need a real embedding service cheaply."""
+    from services.core import motion
+    from services.embedding import train_fpv
+    from services.embedding.artefacts import artefact_path
+    from services.embedding.places import PlaceGrid
+    from services.sim import render
+
+    ws = load_workspace("apartment")
+    data_dir = tmp_path_factory.mktemp("fpv")
+    config = train_fpv.Config(workspace="apartment", data_dir=str(data_dir), epochs=1, per_class=1, val_per_class=1,
+                              threads=1, width=8, image_size=TINY_FPV_SIZE, augment=False)
+    train_fpv.train(config, lambda poses, kind, *, size, noise=False, seed=0: render.render_fpv(ws, poses, size=size),
+                    PlaceGrid.from_bbox(ws.free_bbox()), lambda x, y: motion.disk_fits(ws, x, y))
+    return artefact_path(config.models_dir, "apartment", "fpv")

@@ -21,16 +21,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from services.core import motion
-from services.embedding import train_fpv
 from services.embedding.artefacts import artefact_path
-from services.embedding.places import PlaceGrid
 from services.embedding.service import Embedder, serve_embedder
 from services.mesh.config import open_session
 from services.mesh.runtime import Service, wait_for
 from services.oracle.service import Oracle, serve_oracle
-from services.sim import render
-from services.sim.workspaces import load_workspace
 from services.teacher.nnql import NNQL
 from services.teacher.train import teacher_path
 
@@ -42,18 +37,6 @@ PARALLEL = 128
 H = 0.03
 """NNQL bandwidth: the tiny classifier's states are ~0.05 apart (median of pairs), so the default 0.2
 would make 3 centres and 'keeps every centre' would check little; 0.03 makes hundreds"""
-
-
-@pytest.fixture(scope="module")
-def fpv_model(tmp_path_factory):
-    """The file of a tiny FPV classifier of the apartment (one image per class, one epoch, 32 px)."""
-    ws = load_workspace(WS)
-    data_dir = tmp_path_factory.mktemp("fpv")
-    config = train_fpv.Config(workspace=WS, data_dir=str(data_dir), epochs=1, per_class=1, val_per_class=1,
-                              threads=1, width=8, image_size=FPV_SIZE, augment=False)
-    train_fpv.train(config, lambda poses, kind, *, size, noise=False, seed=0: render.render_fpv(ws, poses, size=size),
-                    PlaceGrid.from_bbox(ws.free_bbox()), lambda x, y: motion.disk_fits(ws, x, y))
-    return artefact_path(config.models_dir, WS, "fpv")
 
 
 @pytest.fixture

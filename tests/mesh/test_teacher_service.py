@@ -25,15 +25,10 @@ from protocol.common import ErrorCode, Image, NDArray
 from protocol.embedding import FpvEmbedRequest
 from protocol.sim import ObserveSpec, RenderRequest
 from protocol.teacher import ActRequest, RanksRequest
-from services.core import motion
-from services.embedding import train_fpv
 from services.embedding.artefacts import artefact_path
-from services.embedding.places import PlaceGrid
 from services.embedding.service import Embedder, serve_embedder
 from services.mesh.config import open_session
 from services.mesh.runtime import RemoteError, Service, ask, wait_for
-from services.sim import render
-from services.sim.workspaces import load_workspace
 from services.teacher.nnql import NNQL
 from services.teacher.ranks import best_safe_action, rank_targets, safe_ranks
 from services.teacher.service import Teacher, serve_teacher
@@ -48,18 +43,6 @@ POSES = np.array([[2.0 + 0.5 * i, 2.0, 30.0 * i] for i in range(4)])
 
 
 mesh_cfg, router = one_router_per_module("teacher")
-
-
-@pytest.fixture(scope="module")
-def fpv_model(tmp_path_factory):
-    """The file of a tiny FPV classifier of the apartment (one image per class, one epoch, 32 px)."""
-    ws = load_workspace(WS)
-    data_dir = tmp_path_factory.mktemp("fpv")
-    config = train_fpv.Config(workspace=WS, data_dir=str(data_dir), epochs=1, per_class=1, val_per_class=1,
-                              threads=1, width=8, image_size=FPV_SIZE, augment=False)
-    train_fpv.train(config, lambda poses, kind, *, size, noise=False, seed=0: render.render_fpv(ws, poses, size=size),
-                    PlaceGrid.from_bbox(ws.free_bbox()), lambda x, y: motion.disk_fits(ws, x, y))
-    return artefact_path(config.models_dir, WS, "fpv")
 
 
 @pytest.fixture
