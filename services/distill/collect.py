@@ -20,13 +20,12 @@ from protocol.sim import ObserveSpec, ResetRequest, StepRequest
 from protocol.teacher import RanksRequest
 from services.distill import rollouts
 from services.distill.rollouts import Batch
-from services.mesh.runtime import NoReply, RemoteError, ask, publish
+from services.mesh import retry
+from services.mesh.runtime import ask, publish
 
 log = logging.getLogger("lmdpgn.distill")
 
 TAG = "kd"
-BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0)
-"""waits before redoing a round whose service was lost: about a minute in all, then give up"""
 
 
 def _raw(a: np.ndarray) -> Image:
@@ -81,14 +80,10 @@ def kd_sample(workspace: str, s: tuple, merged: int = 1) -> KdSample:
 
 
 def on_lost(exc: Exception, attempt: int) -> float:
-    """A round failed: wait and redo it while a service may come back, else give up."""
-    if isinstance(exc, RemoteError) and exc.code.value not in ("not_found", "not_ready"):
-        raise exc  # a refusal that waiting will not change
-    if not isinstance(exc, (NoReply, RemoteError)) or attempt > len(BACKOFF_S):
-        raise exc
-    wait = BACKOFF_S[attempt - 1]
-    log.warning("lost a service (%s); redoing the round in %.1f s (attempt %d of %d)", exc, wait, attempt, len(BACKOFF_S))
-    return wait
+    """A round failed: the seconds to wait before redoing it from its reset (the same episodes, so
+    lost episodes are re-created too), by the mesh's one back-off (services/mesh/retry.py); raises
+    what waiting will not cure, and ``ServiceLost`` once the back-off is spent."""
+    return retry.on_lost(exc, attempt, "a service of the round")
 
 
 def run_collection(session, config: rollouts.Config, prefix: str | None = None, show_progress: bool = True) -> dict:

@@ -12,6 +12,10 @@ in one 64 MiB message). The result does not depend on the batch: every episode d
 own generator, and batches are asked in episode order within a step, so that even the random
 planner's single generator draws in the same order. A planner that fails on the mesh (no reply,
 or an error reply) raises ``PlannerFailed``, which names the planner, its key and the steps done.
+
+Faults: a simulator or oracle that goes away is waited for (services/mesh/retry.py), and the
+episodes of a restarted simulator are re-created with the same seed and actions
+(services/mesh/replay.py): a run disturbed that way scores exactly as an undisturbed one.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from protocol.sim import (
 from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
 from services.evaluate.metrics import summarise
+from services.mesh.replay import SimEpisodes
+from services.mesh.retry import ServiceLost, retrying, service_label
 from services.mesh.runtime import NoReply, RemoteError, ask
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
@@ -209,8 +215,12 @@ def _subset(obs: Observations, index: list[int]) -> Observations:
     return Observations(workspace=obs.workspace, states=[obs.states[i] for i in index], fpv=cut(obs.fpv), local_map=cut(obs.local_map))
 
 
-def distances(session, workspace: str, poses: list[Pose], prefix: str | None = None) -> list[float | None]:
-    return ask(session, keys.ORACLE_DISTANCE, DistanceRequest(poses=poses), timeout=30.0, prefix=prefix, workspace=workspace).distances_m
+def distances(session, workspace: str, poses: list[Pose], prefix: str | None = None,
+              backoff: tuple[float, ...] | None = None, seen: set[str] | None = None) -> list[float | None]:
+    """Geodesic metres to the goal (None where unreachable), waiting for a lost oracle (``seen``:
+    services/mesh/retry.py)."""
+    return retrying(lambda: ask(session, keys.ORACLE_DISTANCE, DistanceRequest(poses=poses), timeout=30.0, prefix=prefix,
+                                workspace=workspace).distances_m, service_label("oracle", workspace), seen=seen, backoff=backoff)
 
 
 def _tag(name: str) -> str:
@@ -227,15 +237,14 @@ def batch_size(observe: ObserveSpec, batch: int | None = None) -> int:
     return max(1, min(MAX_BATCH, MAX_BATCH_BYTES // max(1, per_episode)))
 
 
-def _start_batches(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int, batch: int,
-                   prefix: str | None) -> list[Observations]:
+def _start_batches(sim: SimEpisodes, planner: Planner, episodes: int, seed: int, step_limit: int,
+                   batch: int) -> list[Observations]:
     """The first observations, one ``Observations`` per batch of episodes in episode order. When
     one batch holds them all the reset renders the images; else the reset renders none and each
     batch's images come from ``sim/{ws}/render`` at its start poses (the same renderer, noise off)."""
     one = episodes <= batch
-    obs = ask(session, keys.SIM_RESET,
-              ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe if one else NO_IMAGES,
-                           tag=_tag(planner.name)), timeout=60.0, prefix=prefix, workspace=workspace)
+    obs = sim.reset(ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe if one else NO_IMAGES,
+                                 tag=_tag(planner.name)))
     if one:
         return [obs]
     out = []
@@ -245,22 +254,30 @@ def _start_batches(session, workspace: str, planner: Planner, episodes: int, see
         fpv = local_map = None
         if needs_images:
             poses = np.array([[s.pose.x, s.pose.y, s.pose.psi] for s in states], dtype=np.float64)
-            r = ask(session, keys.SIM_RENDER, RenderRequest(poses=NDArray.of(poses), observe=planner.observe), timeout=60.0,
-                    prefix=prefix, workspace=workspace)
+            r = sim.render(RenderRequest(poses=NDArray.of(poses), observe=planner.observe))
             fpv, local_map = r.fpv, r.local_map
         out.append(Observations(workspace=obs.workspace, states=states, fpv=fpv, local_map=local_map))
     return out
 
 
 def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
-                 prefix: str | None = None, progress=None, batch: int | None = None) -> list[dict]:
+                 prefix: str | None = None, progress=None, batch: int | None = None,
+                 planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None) -> list[dict]:
     """Run ``episodes`` test episodes, stepped in batches of ``batch_size(planner.observe, batch)``;
-    return one record per episode in episode order (see metrics.py). Raises ``PlannerFailed``
-    when the planner does not answer; simulator and oracle failures raise as ``ask`` does."""
+    return one record per episode in episode order (see metrics.py).
+
+    A lost simulator or oracle is waited for with ``backoff`` (services/mesh/retry.py); a restarted
+    simulator's episodes are re-created with the same seed and actions (services/mesh/replay.py),
+    so that the records equal an undisturbed run's. A planner that does not answer is waited for
+    with ``planner_backoff`` (none by default: the evaluator scores what answers), then raises
+    ``PlannerFailed``; a simulator or oracle lost through the whole back-off raises ``ServiceLost``.
+    """
     size = batch_size(planner.observe, batch)
-    batches = _start_batches(session, workspace, planner, episodes, seed, step_limit, size, prefix)
+    seen: set[str] = set()
+    sim = SimEpisodes(session, workspace, prefix, timeout=60.0, backoff=backoff, seen=seen)
+    batches = _start_batches(sim, planner, episodes, seed, step_limit, size)
     starts = [s.pose for b in batches for s in b.states]
-    shortest = distances(session, workspace, starts, prefix)
+    shortest = distances(session, workspace, starts, prefix, backoff, seen)
     final: dict[str, EpisodeState] = {}
     trajectories = {s.episode: [s.pose] for b in batches for s in b.states}
     for t in range(step_limit):
@@ -274,12 +291,11 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
                 continue
             sub = _subset(obs, live)
             try:
-                actions = planner.act(sub.states, sub, live)
+                actions = retrying(lambda sub=sub, live=live: planner.act(sub.states, sub, live), f"planner {planner.name}",
+                                   seen=seen, backoff=planner_backoff)
             except (NoReply, RemoteError) as exc:
-                raise PlannerFailed(planner, t, step_limit, exc) from None
-            obs = ask(session, keys.SIM_STEP, StepRequest(episodes=[s.episode for s in sub.states], actions=actions,
-                                                          observe=planner.observe),
-                      timeout=60.0, prefix=prefix, workspace=workspace)
+                raise PlannerFailed(planner, t, step_limit, exc.cause if isinstance(exc, ServiceLost) else exc) from None
+            obs = sim.step(StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe))
             batches[j] = obs
             stepped = True
             for s in obs.states:
@@ -292,7 +308,7 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
         for s in obs.states:
             final[s.episode] = s
     ordered = [final[e] for e in trajectories]
-    end_d = distances(session, workspace, [s.pose for s in ordered], prefix)
+    end_d = distances(session, workspace, [s.pose for s in ordered], prefix, backoff, seen)
     records = []
     for s, l_m, d_m in zip(ordered, shortest, end_d):
         records.append({
@@ -305,8 +321,11 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
 
 
 def evaluate(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
-             prefix: str | None = None, progress=None, batch: int | None = None) -> tuple[dict, list[dict]]:
-    """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records."""
-    records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress, batch)
+             prefix: str | None = None, progress=None, batch: int | None = None,
+             planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None) -> tuple[dict, list[dict]]:
+    """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records (waiting
+    for lost services as ``run_episodes`` says)."""
+    records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress, batch,
+                           planner_backoff, backoff)
     summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit}
     return summary, records

@@ -16,6 +16,8 @@ from protocol.common import Image, NDArray, Pose
 from protocol.embedding import FpvEmbedRequest
 from protocol.oracle import RewardRequest, Transition
 from protocol.sim import InfoRequest, Observations, ObserveSpec, ResetRequest, StepRequest
+from services.mesh.replay import SimEpisodes
+from services.mesh.retry import retrying, service_label
 from services.mesh.runtime import ask
 from services.teacher import train
 from services.teacher.train import Batch
@@ -40,41 +42,50 @@ def _poses(p: np.ndarray) -> list[Pose]:
 
 @dataclass
 class MeshEnv:
-    """The training world of one workspace, through the mesh."""
+    """The training world of one workspace, through the mesh. A lost service is waited for
+    (services/mesh/retry.py) and a restarted simulator's episodes are re-created with the same
+    seeds and actions (services/mesh/replay.py), so that a disturbed run trains exactly as an
+    undisturbed one; ``stop`` (SIGTERM) ends a wait at once."""
 
     session: object
     workspace: str
     prefix: str | None = None
     timeout: float = 60.0
+    stop: threading.Event | None = None
     free_area_m2: float = field(init=False)
     embedding_model: str = field(init=False, default="")
 
     def __post_init__(self):
-        info = ask(self.session, keys.SIM_INFO, InfoRequest(), timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+        self.seen: set[str] = set()
+        self.sim = SimEpisodes(self.session, self.workspace, self.prefix, timeout=self.timeout, stop=self.stop, seen=self.seen)
+        info = self._ask(keys.SIM_INFO, InfoRequest(), "sim")
         grid = info.grid.to_numpy()
         self.free_area_m2 = float((grid == 0).sum()) * info.resolution_m ** 2
+
+    def _ask(self, endpoint, request, service: str):
+        return retrying(lambda: ask(self.session, endpoint, request, timeout=self.timeout, prefix=self.prefix,
+                                    workspace=self.workspace), service_label(service, self.workspace), seen=self.seen,
+                        stop=self.stop)
 
     def _spec(self, fpv_size: int) -> ObserveSpec:
         return ObserveSpec(fpv=True, fpv_size=fpv_size, local_map=False)
 
     def reset(self, n, seed, step_limit, fpv_size) -> Batch:
-        req = ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec(fpv_size), tag=TAG)
-        return batch_of(ask(self.session, keys.SIM_RESET, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace))
+        return batch_of(self.sim.reset(ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec(fpv_size), tag=TAG)))
 
     def step(self, ids, actions, fpv_size) -> Batch:
-        req = StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec(fpv_size))
-        return batch_of(ask(self.session, keys.SIM_STEP, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace))
+        return batch_of(self.sim.step(StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec(fpv_size))))
 
     def embed(self, images: np.ndarray) -> np.ndarray:
         req = FpvEmbedRequest(images=Image(format="raw", array=NDArray.of(np.ascontiguousarray(images))))
-        reply = ask(self.session, keys.EMBED_FPV, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+        reply = self._ask(keys.EMBED_FPV, req, "embedding")
         if reply.model:
             self.embedding_model = reply.model
         return reply.rre.to_numpy()
 
     def reward(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
         req = RewardRequest(transitions=[Transition(before=b, after=a) for b, a in zip(_poses(before), _poses(after))])
-        reply = ask(self.session, keys.ORACLE_REWARD, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+        reply = self._ask(keys.ORACLE_REWARD, req, "oracle")
         return np.asarray(reply.rewards_m, dtype=np.float64)
 
 
@@ -84,11 +95,11 @@ def train_teacher(session, config: train.Config, prefix: str | None = None, resu
     end the run after the current round with a checkpoint."""
     from tqdm import tqdm
 
-    env = MeshEnv(session, config.workspace, prefix)
-    total = train.planned_episodes(config, env.free_area_m2)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        env = MeshEnv(session, config.workspace, prefix, stop=stop)
+        total = train.planned_episodes(config, env.free_area_m2)
         with tqdm(total=total, desc=f"teacher {config.workspace}", unit="ep", disable=not show_progress or None) as bar:
             def progress(n: int, row: dict) -> None:
                 bar.update(n)

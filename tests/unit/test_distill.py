@@ -31,6 +31,7 @@ from services.distill.rollouts import Batch, Config
 from services.distill.store import KdStore, StoreError, store_path
 from services.embedding.invariance import circular_diff, circular_median
 from services.embedding.lmd import find_phi
+from services.mesh import retry
 from services.mesh.runtime import NoReply, RemoteError
 from services.sim.localmap import render_local_map
 from services.sim.workspaces import load_workspace
@@ -422,7 +423,7 @@ def _expected_ids(config: Config) -> set[str]:
 
 def _no_wait(monkeypatch):
     """The real ``on_lost`` policy, without its back-off."""
-    monkeypatch.setattr(mesh_collect, "BACKOFF_S", (0.0,) * len(mesh_collect.BACKOFF_S))
+    monkeypatch.setattr(retry, "_default_backoff", (0.0,) * len(retry.BACKOFF_S))
     return mesh_collect.on_lost
 
 
@@ -553,7 +554,7 @@ def test_a_service_that_stays_lost_ends_the_collection_after_the_back_off(tmp_pa
     world = Gone()
     with pytest.raises(NoReply):
         rollouts.collect(config, world, on_lost=_no_wait(monkeypatch))
-    assert world.step_calls == len(mesh_collect.BACKOFF_S) + 1
+    assert world.step_calls == len(retry.BACKOFF_S) + 1
     assert not config.path.exists()
 
 
