@@ -31,13 +31,13 @@ def _planner(text: str) -> str:
 
     if text in ("random", "oracle", "teacher"):
         return text
-    if text.startswith("student:"):
+    if text.startswith(("student:", "ppo:")):
         try:
             check_param("name", text.split(":", 1)[1])
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
         return text
-    raise argparse.ArgumentTypeError(f"{text!r}: choose random, oracle, teacher or student:NAME")
+    raise argparse.ArgumentTypeError(f"{text!r}: choose random, oracle, teacher, student:NAME or ppo:NAME")
 
 
 def _mesh_args(p: argparse.ArgumentParser) -> None:
@@ -170,7 +170,11 @@ def _cmd_eval(a):
         else:
             from tqdm import tqdm
 
-            planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size)
+            try:
+                planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size,
+                                       data_dir=a.data_dir)
+            except ValueError as exc:  # a ppo:NAME whose model is not in --data-dir
+                raise UsageError(str(exc)) from None
             with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
                 try:
                     s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix, progress=bar.update)
@@ -225,7 +229,35 @@ def _cmd_train(a):
         return _report(a, r, f"{a.workspace}: student {r['name']} on {r['samples']} {'raw' if r['raw'] else 'merged'} samples "
                        f"(of {r['raw_samples']} raw), held-out KL {r['val_kl']:.3f}, agrees with the teacher's best "
                        f"{100 * r['val_agreement']:.1f}%, {r['train_seconds']:.0f} s -> {r['model']}")
+    if a.what == "ppo":
+        return _train_ppo(a)
     raise SystemExit(f"unknown trainer {a.what}")
+
+
+def _train_ppo(a):
+    """``lmdpgn train ppo``: services/ppo/train.py, in this process (or on the mesh's sim and oracle)."""
+    from services.core.configs import config_from_args
+    from services.ppo import train
+
+    try:
+        config = config_from_args(train.Config, a, "", workspace=a.workspace, data_dir=a.data_dir, name=a.name or "",
+                                  steps=a.steps, observation=a.observation)
+    except ValueError as exc:
+        raise UsageError(f"train ppo: {exc}") from None
+    if config.backend == "mesh":
+        with _session(a) as session:
+            r = train.train(config, session=session, prefix=_cfg(a).prefix)
+    else:
+        from services.sim.workspaces import load_workspace
+
+        try:
+            load_workspace(config.workspace)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        r = train.train(config)
+    return _report(a, r, f"{a.workspace}: PPO {r['name']} from {r['observation']}, {r['env_steps']} steps, {r['episodes']} "
+                   f"episodes, last rollout's success {100 * r['final_train_success']:.1f}%, {r['train_seconds']:.0f} s -> "
+                   f"{r['model']} (score it: lmdpgn eval --planner ppo:{r['name']} --workspace {a.workspace})")
 
 
 def _cmd_distill(a):
@@ -360,13 +392,16 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("eval", allow_abbrev=False, help="score a planner through the mesh (50 steps, success within 0.25 m)")
     s.add_argument("--planner", type=_planner, required=True,
                    help="random: uniform over safe actions; oracle: the geodesic upper bound; teacher: NNQL from first-person "
-                        "images; student:NAME: any student that answers student/NAME/{ws}/act, ours (mlp) or a foreign one")
+                        "images; student:NAME: any student that answers student/NAME/{ws}/act, ours (mlp) or a foreign one; "
+                        "ppo:NAME: a PPO baseline (lmdpgn train ppo), run in the evaluator's process")
     s.add_argument("--workspace", required=True)
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--step-limit", type=int, default=50)
     s.add_argument("--fpv-size", type=int, default=64, help="teacher: side of its first-person images, pixels (224 in the paper profile)")
     s.add_argument("--in-process", action="store_true", help="score here even when an evaluator (alive/evaluate/*) is up")
+    s.add_argument("--data-dir", default="data", help="ppo:NAME scored in process: the folder of models/{ws}/ppo-NAME.zip "
+                   "(an evaluator on the mesh reads its own; default data)")
     s.add_argument("--timeout", type=float, default=1800.0, help="seconds to wait for the evaluator's answer (default 1800)")
     s.add_argument("--json", action="store_true", help="print one JSON object (fields: README, \"Scores for scripts\")")
     _mesh_args(s)
@@ -401,6 +436,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_config_args(t.add_argument_group("student training (services/student/train.py Config)"), student_train.Config,
                     skip=("workspace", "data_dir", "name", "raw"))
+    _mesh_args(t)
+    t = trainers.add_parser("ppo", allow_abbrev=False, help="a PPO baseline (Stable-Baselines3) on the Gymnasium environment")
+    t.add_argument("--workspace", required=True, help="the workspace to train on")
+    t.add_argument("--steps", type=int, default=100_000, help="environment steps, rounded up to whole rollouts (default 100000)")
+    t.add_argument("--observation", choices=["fpv", "local_map", "both"], default="fpv",
+                   help="first-person images or local maps, with the safe mask (default fpv)")
+    t.add_argument("--name", help="models/{workspace}/ppo-{name}.zip, scored as ppo:{name} (default: the observation)")
+    t.add_argument("--data-dir", default="data", help="models/{workspace}/ppo-{name}.zip and runs/ (default data)")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    from services.ppo import train as ppo_train
+
+    add_config_args(t.add_argument_group("PPO (services/ppo/train.py Config)"), ppo_train.Config,
+                    skip=("workspace", "data_dir", "name", "steps", "observation"))
     _mesh_args(t)
     s.set_defaults(fn=_cmd_train)
 

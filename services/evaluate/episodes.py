@@ -170,13 +170,49 @@ class StudentPlanner:
                    workspace=self.workspace).actions
 
 
-PLANNERS = "random, oracle, teacher or student:NAME"
+@dataclass
+class PpoPlanner:
+    """A PPO baseline (services/ppo) run in this process, batched: its most probable safe action
+    from the observation it was trained on (``{data_dir}/models/{ws}/ppo-{ppo}.zip``)."""
+
+    workspace: str
+    ppo: str
+    data_dir: str = "data"
+    name: str = ""
+    observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        from services.ppo.policy import PpoPolicy
+
+        self.policy = PpoPolicy(self.data_dir, self.workspace, self.ppo)  # PolicyError (a ValueError) if absent
+        self.name = self.name or f"ppo:{self.ppo}"
+        seen = self.policy.observation
+        self.observe = ObserveSpec(fpv=seen in ("fpv", "both"), fpv_size=self.policy.fpv_size,
+                                   local_map=seen in ("local_map", "both"), local_map_size=self.policy.local_map_size)
+
+    @property
+    def key(self) -> str:
+        """where it lives: its file"""
+        return str(self.policy.path)
+
+    def act(self, states, obs, index):
+        raw = lambda img: None if img is None else img.array.to_numpy()
+        safe = np.array([s.safe for s in states], dtype=bool)
+        return self.policy.act(raw(obs.fpv), raw(obs.local_map), safe).tolist()
+
+
+PLANNERS = "random, oracle, teacher, student:NAME or ppo:NAME"
 
 
 def make_planner(text: str, session, workspace: str, prefix: str | None = None, seed: int = 0, fpv_size: int = 64,
-                 timeout: float = 60.0) -> Planner:
+                 timeout: float = 60.0, data_dir: str = "data") -> Planner:
     """The planner a name stands for: ``random`` (seeded by ``seed``), ``oracle``, ``teacher`` (first-person
-    images of ``fpv_size`` pixels) or ``student:NAME`` (any student on the mesh). ValueError for any other."""
+    images of ``fpv_size`` pixels), ``student:NAME`` (any student on the mesh) or ``ppo:NAME`` (a PPO
+    model in ``data_dir``, run here). ValueError for any other, or for a PPO model that is not there."""
+    if text.startswith("ppo:"):
+        name = text.split(":", 1)[1]
+        keys.check_param("ppo name", name)
+        return PpoPlanner(workspace, name, data_dir)
     if text == "random":
         return RandomPlanner(seed=seed)
     if text == "oracle":

@@ -5,7 +5,8 @@ student included) and the test episodes: the simulator's seeded starts, the same
 planner, ``step_limit`` steps (50), success within 0.25 m of the goal. The reply is the row of
 Table I (the fields of ``lmdpgn eval --json``), the path of a picture of the first episodes'
 trajectories (``{data_dir}/eval/{ws}/{planner}__seed{s}__n{episodes}__steps{limit}.png``) and,
-when asked, their poses.
+when asked, their poses. ``ppo:NAME``, a PPO model of the data folder (services/ppo), is run in
+this process.
 
 - The cost is checked before any work: at most ``MAX_EPISODES`` episodes (one reset of the
   simulator) and ``MAX_EPISODE_STEPS`` episodes x steps.
@@ -82,7 +83,7 @@ class Evaluator:
         self.check(req)
         try:
             planner = make_planner(req.planner, self.session, workspace, self.prefix, seed=req.seed, fpv_size=req.fpv_size,
-                                   timeout=self.planner_timeout_s)
+                                   timeout=self.planner_timeout_s, data_dir=str(self.data_dir))
         except ValueError as exc:
             raise ServiceError("bad_request", str(exc), "planner") from None
         view = self._map(workspace)
