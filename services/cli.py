@@ -46,10 +46,30 @@ def _mesh_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", help="Zenoh endpoints to listen on, comma-separated (env LMDPGN_LISTEN)")
     g.add_argument("--zenoh-config", help="a Zenoh JSON5 config file, e.g. deploy/zenoh/router.json5 (env LMDPGN_ZENOH_CONFIG)")
     g.add_argument("--prefix", help="key prefix (env LMDPGN_PREFIX; default lmdpgn)")
+    g.add_argument("--secure", metavar="DIR", help="the secure profile (TLS, mutual certificates, passwords, access control) "
+                   "with the credentials of `make certs` in DIR, 1 for deploy/certs/out (env LMDPGN_SECURE)")
+    g.add_argument("--principal", help="secure profile: whose credentials a tool presents (env LMDPGN_PRINCIPAL; default "
+                   "the command's own: a service its name, a trainer its service's, others operator)")
+
+
+def _own_principal(a: argparse.Namespace) -> str | None:
+    """The principal a command runs as by default: a service is its own, a job its service's."""
+    from services.mesh import secure
+
+    name = getattr(a, "name", None) or "mlp"
+    if a.cmd == "serve":
+        return secure.service_principal(a.service, name)
+    if a.cmd == "train":
+        return secure.student_principal(name) if a.what == "student" else {"embedding": "embedding", "teacher": "teacher"}[a.what]
+    return {"router": secure.ROUTER, "distill": "distill"}.get(a.cmd)
 
 
 def _cfg(a: argparse.Namespace) -> MeshConfig:
-    return MeshConfig.from_env(connect=a.connect, listen=a.listen, config_file=a.zenoh_config, prefix=a.prefix)
+    cfg = MeshConfig.from_env(connect=a.connect, listen=a.listen, config_file=a.zenoh_config, prefix=a.prefix,
+                              secure=a.secure, principal=a.principal)
+    if a.cmd in ("serve", "router") or not cfg.principal:  # a service presents its own credentials, always
+        cfg.principal = _own_principal(a)
+    return cfg
 
 
 @contextlib.contextmanager

@@ -6,6 +6,12 @@ peers, because peers connect directly to each other and bypass the router's acce
 (DESIGN section 10). Overrides, strongest first: command-line flags, then the environment
 (``LMDPGN_CONNECT``, ``LMDPGN_LISTEN`` as comma-separated endpoints, ``LMDPGN_ZENOH_CONFIG`` a
 JSON5 file such as those in ``deploy/zenoh/``), then the default.
+
+The secure profile (``LMDPGN_SECURE`` or ``--secure``: a credentials folder from ``make certs``,
+``1`` for deploy/certs/out) adds TLS with mutual certificates, user/password and, on the router,
+the access-control list of services/mesh/secure.py; its default endpoint is
+``tls/127.0.0.1:7447``. A process presents its ``principal``'s credentials: a service its own
+(``lmdpgn serve sim`` is ``sim``), a tool ``operator`` unless ``LMDPGN_PRINCIPAL`` says otherwise.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+
+from services.mesh import secure as secure_mod
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -36,24 +44,37 @@ class MeshConfig:
     """a Zenoh JSON5 configuration file; flags still override its endpoints"""
     prefix: str | None = None
     """key prefix (default ``lmdpgn``, or ``LMDPGN_PREFIX``)"""
+    secure: str | None = None
+    """credentials folder of the secure profile (``make certs``); None: the plain profile"""
+    principal: str | None = None
+    """whose credentials to present in the secure profile (default ``operator``; the router's own)"""
 
     @classmethod
     def from_env(cls, connect: str | list[str] | None = None, listen: str | list[str] | None = None,
-                 config_file: str | None = None, prefix: str | None = None) -> "MeshConfig":
+                 config_file: str | None = None, prefix: str | None = None, secure: str | None = None,
+                 principal: str | None = None) -> "MeshConfig":
         as_list = lambda v: _split(v) if isinstance(v, str) or v is None else list(v)  # noqa: E731
         return cls(
             connect=as_list(connect) or _split(os.environ.get("LMDPGN_CONNECT")),
             listen=as_list(listen) or _split(os.environ.get("LMDPGN_LISTEN")),
             config_file=config_file or os.environ.get("LMDPGN_ZENOH_CONFIG") or None,
             prefix=prefix or os.environ.get("LMDPGN_PREFIX") or None,
+            secure=secure_mod.credentials_dir(secure or os.environ.get("LMDPGN_SECURE")),
+            principal=principal or os.environ.get("LMDPGN_PRINCIPAL") or None,
         )
 
+    def default_endpoint(self) -> str:
+        return secure_mod.TLS_DEFAULT_ENDPOINT if self.secure else DEFAULT_ENDPOINT
+
     def endpoint_hint(self) -> str:
-        return ", ".join(self.connect or self.listen or [DEFAULT_ENDPOINT])
+        return ", ".join(self.connect or self.listen or [self.default_endpoint()])
 
 
 def zenoh_config(cfg: MeshConfig, mode: str = "client") -> zenoh.Config:
-    """A zenoh.Config for a ``client`` (services, tools) or the ``router``."""
+    """A zenoh.Config for a ``client`` (services, tools) or the ``router``; raises
+    ``secure.SecureConfigError`` when the secure profile's credentials or endpoints are wrong."""
+    if cfg.secure:
+        return _secure_config(cfg, mode)
     if cfg.config_file:
         path = Path(cfg.config_file)
         if not path.is_file():
@@ -77,6 +98,46 @@ def zenoh_config(cfg: MeshConfig, mode: str = "client") -> zenoh.Config:
     return conf
 
 
+def _secure_config(cfg: MeshConfig, mode: str) -> zenoh.Config:
+    """The secure profile: a config file's other settings kept, TLS, credentials and ACL set."""
+    if mode == "router":
+        built = secure_mod.router_config(cfg.secure, cfg.listen or [secure_mod.TLS_DEFAULT_ENDPOINT], cfg.prefix)
+        if cfg.connect:  # another router to join
+            built["connect"] = {"endpoints": secure_mod.check_endpoints(cfg.connect, "connects to")}
+    else:
+        built = secure_mod.client_config(cfg.secure, cfg.principal or secure_mod.OPERATOR,
+                                         cfg.connect or [secure_mod.TLS_DEFAULT_ENDPOINT])
+    return from_tree(built, zenoh.Config.from_file(str(_existing(cfg.config_file))) if cfg.config_file else None)
+
+
+def from_tree(tree: dict, base: zenoh.Config | None = None) -> zenoh.Config:
+    """A zenoh.Config from a nested dict (services/mesh/secure.py builds them), inserted into
+    ``base`` so that a config file's other settings stay."""
+    conf = base if base is not None else zenoh.Config()
+    for key, value in _leaves(tree):
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def _existing(path: str) -> Path:
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"Zenoh config file {path} does not exist")
+    return Path(path)
+
+
+def _leaves(tree: dict, at: str = "") -> list[tuple[str, object]]:
+    """``(path, value)`` of a nested dict, down to its scalars and lists but for the sections set
+    whole (``access_control``, ``usrpwd``), so that inserting them keeps a file's other settings."""
+    out = []
+    for k, v in tree.items():
+        path = f"{at}/{k}" if at else k
+        if isinstance(v, dict) and k not in ("access_control", "usrpwd"):
+            out += _leaves(v, path)
+        else:
+            out.append((path, v))
+    return out
+
+
 class MeshUnreachable(RuntimeError):
     pass
 
@@ -84,10 +145,20 @@ class MeshUnreachable(RuntimeError):
 def open_session(cfg: MeshConfig, mode: str = "client") -> zenoh.Session:
     """Open a session, turning Zenoh's failure into a sentence that says what to start."""
     try:
-        return zenoh.open(zenoh_config(cfg, mode))
+        conf = zenoh_config(cfg, mode)
+    except secure_mod.SecureConfigError as exc:
+        raise MeshUnreachable(f"secure profile: {exc}") from None
+    try:
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         if mode == "router":
             raise MeshUnreachable(f"cannot start a Zenoh router listening on {cfg.endpoint_hint()}: {exc}") from None
+        if cfg.secure:  # a refused handshake looks like an absent router
+            raise MeshUnreachable(
+                f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({exc}); is the secure router running "
+                f"(`make up SECURE=1`), and does it accept principal {cfg.principal or secure_mod.OPERATOR!r}'s "
+                f"certificate and password from {cfg.secure}?"
+            ) from None
         raise MeshUnreachable(
             f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({exc}); is `lmdpgn router` running (`make up`)?"
         ) from None

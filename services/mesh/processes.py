@@ -60,10 +60,12 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
     started: list[str] = []
     deadline = time.monotonic() + timeout
     mesh_args = (["--connect", ",".join(cfg.connect)] if cfg.connect else []) + (["--prefix", cfg.prefix] if cfg.prefix else []) \
-        + (["--zenoh-config", cfg.config_file] if cfg.config_file else [])
+        + (["--zenoh-config", cfg.config_file] if cfg.config_file else []) + (["--secure", cfg.secure] if cfg.secure else [])
     router_args = ["router", "--listen", ",".join(cfg.listen or cfg.connect)] if (cfg.listen or cfg.connect) else ["router"]
     if cfg.prefix:
         router_args += ["--prefix", cfg.prefix]
+    if cfg.secure:  # each service presents its own credentials (services/mesh/secure.py)
+        router_args += ["--secure", cfg.secure]
     plan = [("router", "router", router_args)] + [(n, s, a + mesh_args) for n, s, a in
                                                   (services if services is not None else default_services(workspaces))]
     session = None

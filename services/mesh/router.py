@@ -12,7 +12,7 @@ log = logging.getLogger("lmdpgn.router")
 
 def main(cfg: MeshConfig) -> int:
     session = open_session(cfg, mode="router")
-    log.info("router listening on %s", cfg.listen or "tcp/127.0.0.1:7447")
+    log.info("router listening on %s%s", cfg.endpoint_hint(), " (secure profile)" if cfg.secure else "")
     with Service(session, "router", prefix=cfg.prefix):
         wait_for_signal()
     return 0
