@@ -165,9 +165,9 @@ def train(config: Config, progress: Callable[[int, dict], None] | None = None, *
     class Curve(BaseCallback):
         """One curve row per rollout: the training episodes that ended in it."""
 
-        def __init__(self, writer):
+        def __init__(self, fh):
             super().__init__()
-            self.writer = writer
+            self.fh, self.writer = fh, csv.writer(fh)
             self.ended: list[tuple[bool, float, int]] = []
             self.episodes = 0
             self.last_steps = 0
@@ -188,6 +188,7 @@ def train(config: Config, progress: Callable[[int, dict], None] | None = None, *
                    "episode_steps": round(float(np.mean([e[2] for e in self.ended])), 2) if self.ended else 0.0,
                    "seconds": round(time.monotonic() - t_start, 2)}
             self.writer.writerow([row[f] for f in CURVE_FIELDS])
+            self.fh.flush()
             self.rows.append(row)
             self.ended = []
             if progress is not None:
@@ -201,9 +202,8 @@ def train(config: Config, progress: Callable[[int, dict], None] | None = None, *
                     vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, seed=config.seed, device="cpu", verbose=0)
         env.seed(TRAIN_SEED + config.seed)  # after PPO's own env.seed(seed): training starts are not test starts
         with open(run_dir / "curve.csv", "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(CURVE_FIELDS)
-            curve = Curve(writer)
+            curve = Curve(fh)
+            curve.writer.writerow(CURVE_FIELDS)
             model.learn(total_timesteps=config.steps, callback=curve)
     finally:
         env.close()
