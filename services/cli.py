@@ -60,7 +60,7 @@ def _own_principal(a: argparse.Namespace) -> str | None:
     if a.cmd == "serve":
         return secure.service_principal(a.service, name)
     if a.cmd == "train":
-        return secure.student_principal(name) if a.what == "student" else {"embedding": "embedding", "teacher": "teacher"}[a.what]
+        return secure.student_principal(name) if a.what == "student" else {"embedding": "embedding", "teacher": "teacher"}.get(a.what)
     return {"router": secure.ROUTER, "distill": "distill"}.get(a.cmd)
 
 
