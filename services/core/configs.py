@@ -5,6 +5,11 @@ A trainer's ``Config`` is a dataclass whose fields carry a docstring underneath 
 that docstring and the default as its help; ``config_from_args`` builds the dataclass back.
 Fields a command sets itself (the workspace, the data folder) are passed in ``skip`` and given
 to ``config_from_args`` as overrides.
+
+Ranges: a Config may say the range of its numeric fields in a class attribute
+``RANGES: ClassVar[dict[str, tuple[lo, hi]]]``; the flag then refuses a value outside it in one
+sentence (exit code 2) and its help says ``(default D, lo..hi)``. A float flag refuses nan and inf
+whether or not it has a range.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import math
 import textwrap
 import typing
 
@@ -55,18 +61,47 @@ def _kind(cls: type, f: dataclasses.Field):
     return str, None
 
 
+def _number(kind: type, lo=None, hi=None):
+    """An argparse type for ``kind`` (int or float): finite, and within [lo, hi] when given."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'a whole number' if kind is int else 'a number'}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text} is not a finite number")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{text} is outside {_span(lo, hi)}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _span(lo, hi) -> str:
+    return f"{'' if lo is None else f'{lo:g}'}..{'' if hi is None else f'{hi:g}'}"
+
+
 def add_config_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, prefix: str = "",
                     skip: tuple[str, ...] = ()) -> None:
-    """``--{prefix}{field}`` for every field of the dataclass ``cls`` not in ``skip``."""
+    """``--{prefix}{field}`` for every field of the dataclass ``cls`` not in ``skip``, its range
+    from ``cls.RANGES`` (see the module docstring)."""
     docs = field_docs(cls)
+    ranges = getattr(cls, "RANGES", {})
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
         kind, choices = _kind(cls, f)
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        metavar = None if choices else ("BOOL" if kind is _bool else kind.__name__.upper())
+        span = ""
+        if kind in (int, float) and not choices:
+            lo, hi = ranges.get(f.name, (None, None))
+            span = f", {_span(lo, hi)}" if f.name in ranges else ""
+            kind = _number(kind, lo, hi)
         parser.add_argument(f"--{prefix}{f.name.replace('_', '-')}", dest=f"{prefix.replace('-', '_')}{f.name}",
-                            type=kind, choices=choices, default=default, metavar=None if choices else ("BOOL" if kind is _bool else kind.__name__.upper()),
-                            help=f"{docs.get(f.name, f.name)} (default {default!r})".replace("%", "%%"))
+                            type=kind, choices=choices, default=default, metavar=metavar,
+                            help=f"{docs.get(f.name, f.name)} (default {default!r}{span})".replace("%", "%%"))
 
 
 def config_from_args(cls: type, args: argparse.Namespace, prefix: str = "", **overrides):

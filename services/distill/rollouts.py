@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple, Protocol
+from typing import ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
@@ -58,6 +58,12 @@ class Config:
     """local map side for the embedding, pixels (51 = 0.1 m per pixel)"""
     data_dir: str = "data"
     """the data set goes to {data_dir}/kd/{workspace}/samples.npz"""
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "seed": (0, 2**63 - 1), "episodes": (1, 10_000_000), "parallel": (1, 1024), "step_limit": (1, 10_000),
+        "epsilon": (0, 1), "fpv_size": (16, 224), "local_map_size": (11, 255)}
+    """the range of each number on the command line (services/core/configs.py): what one reset
+    of the simulator takes and renders"""
 
     @property
     def path(self) -> Path:

@@ -19,21 +19,28 @@ from services.core.grid import from_info
 from services.embedding import train_fpv, train_lmd
 from services.embedding.invariance import measure_invariance, measure_spatial_stability
 from services.embedding.places import PlaceGrid
+from services.mesh.retry import retrying, service_label
 from services.mesh.runtime import ask
 
 
-def workspace_facts(session, workspace: str, prefix: str | None = None) -> InfoReply:
-    return ask(session, keys.SIM_INFO, InfoRequest(), timeout=30.0, prefix=prefix, workspace=workspace)
+def workspace_facts(session, workspace: str, prefix: str | None = None, seen: set[str] | None = None) -> InfoReply:
+    """``sim/{ws}/info``; with ``seen`` (services/mesh/retry.py) a simulator lost after it answered is waited for."""
+    return retrying(lambda: ask(session, keys.SIM_INFO, InfoRequest(), timeout=30.0, prefix=prefix, workspace=workspace),
+                    service_label("sim", workspace), seen=seen if seen is not None else set())
 
 
-def mesh_render(session, workspace: str, prefix: str | None = None):
-    """A ``RenderFn`` (see dataset.py) backed by ``sim/{ws}/render``."""
+def mesh_render(session, workspace: str, prefix: str | None = None, seen: set[str] | None = None):
+    """A ``RenderFn`` (see dataset.py) backed by ``sim/{ws}/render``: a simulator lost in the middle
+    of a job that has seen it (``seen``) is waited for with the mesh's back-off (rendering has no state)."""
+    seen = seen if seen is not None else set()
+
     def render(poses: np.ndarray, kind: str, *, size: int, noise: bool = False, seed: int = 0) -> np.ndarray:
         fpv = kind == "fpv"
         spec = ObserveSpec(fpv=fpv, fpv_size=size if fpv else 64, local_map=not fpv,
                            local_map_size=51 if fpv else size, noise=noise)
-        reply = ask(session, keys.SIM_RENDER, RenderRequest(poses=NDArray.of(np.asarray(poses, dtype=np.float64)), observe=spec, seed=seed),
-                    timeout=120.0, prefix=prefix, workspace=workspace)
+        req = RenderRequest(poses=NDArray.of(np.asarray(poses, dtype=np.float64)), observe=spec, seed=seed)
+        reply = retrying(lambda: ask(session, keys.SIM_RENDER, req, timeout=120.0, prefix=prefix, workspace=workspace),
+                         service_label("sim", workspace), seen=seen)
         return np.array((reply.fpv if fpv else reply.local_map).array.to_numpy())
 
     return render
@@ -53,9 +60,10 @@ def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd
     workspace = fpv_config.workspace
     if lmd_config.workspace != workspace:
         raise ValueError(f"both configs must name one workspace, got {workspace!r} and {lmd_config.workspace!r}")
-    info = workspace_facts(session, workspace, prefix)
+    seen: set[str] = set()
+    info = workspace_facts(session, workspace, prefix, seen)
     grid, fits = place_inputs(info)
-    render = mesh_render(session, workspace, prefix)
+    render = mesh_render(session, workspace, prefix, seen)
     t0 = time.monotonic()
     fpv = train_fpv.train(fpv_config, render, grid, fits)
     lmd = train_lmd.train(lmd_config, render, grid, fits)
@@ -68,7 +76,8 @@ def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0,
     """Agreement of the recovered canonical orientation over 12 headings at random places, and
     its spatial stability (``move_0_25_within_15``, ``move_0_25_median_deg``,
     ``move_0_5_within_15``, ...: the canonical axis after 0.25 m / 0.5 m moves)."""
-    info = workspace_facts(session, workspace, prefix)
+    seen: set[str] = set()
+    info = workspace_facts(session, workspace, prefix, seen)
     ws = from_info(info)
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = info.free_bbox
@@ -79,7 +88,7 @@ def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0,
         if len(pts) >= places:
             break
     pts = np.array(pts[:places])
-    render = mesh_render(session, workspace, prefix)
+    render = mesh_render(session, workspace, prefix, seen)
     result = measure_invariance(render, pts, noise, seed)
     # and how still the canonical axis holds under 0.25 m / 0.5 m moves (invariance.py)
     stability = measure_spatial_stability(render, lambda x, y: motion.disk_fits(ws, x, y), pts, noise, seed)

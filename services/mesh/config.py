@@ -16,8 +16,10 @@ the access-control list of services/mesh/secure.py; its default endpoint is
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -142,23 +144,59 @@ class MeshUnreachable(RuntimeError):
     pass
 
 
+def zenoh_reason(exc: Exception) -> str:
+    """Zenoh's error message without the Rust source locations it carries (`` at /root/.cargo/...rs:447.``),
+    which tell a person nothing."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc))
+    text = re.sub(r"Single\(([^)]*)\)", r"\1", text)
+    return " ".join(text.split()).rstrip(".!").replace("[", "").replace("]", "")
+
+
+def tcp_ports_in_use(endpoints: list[str]) -> list[str]:
+    """The ``tcp/HOST:PORT`` (or ``tls/``) endpoints among ``endpoints`` whose port another program
+    listens on already, found by binding a socket there (at once, where Zenoh would try for ~10 s)."""
+    import socket
+
+    busy = []
+    for ep in endpoints:
+        m = re.fullmatch(r"(?:tcp|tls)/\[?([^\]]*?)\]?:(\d+)(?:#.*)?", ep.strip())
+        if not m or int(m.group(2)) == 0:
+            continue
+        host, port = m.group(1), int(m.group(2))
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh: a port in TIME_WAIT is free
+            try:
+                sock.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    busy.append(ep)
+    return busy
+
+
 def open_session(cfg: MeshConfig, mode: str = "client") -> zenoh.Session:
     """Open a session, turning Zenoh's failure into a sentence that says what to start."""
     try:
         conf = zenoh_config(cfg, mode)
     except secure_mod.SecureConfigError as exc:
         raise MeshUnreachable(f"secure profile: {exc}") from None
+    if mode == "router":
+        busy = tcp_ports_in_use(cfg.listen or ([] if cfg.config_file else [cfg.default_endpoint()]))
+        if busy:
+            raise MeshUnreachable(f"cannot start a Zenoh router on {', '.join(busy)}: another program listens there already "
+                                  "(a router of `lmdpgn up`? see `lmdpgn status`); stop it, or listen on another port with "
+                                  "--listen tcp/127.0.0.1:PORT")
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         if mode == "router":
-            raise MeshUnreachable(f"cannot start a Zenoh router listening on {cfg.endpoint_hint()}: {exc}") from None
+            raise MeshUnreachable(f"cannot start a Zenoh router listening on {cfg.endpoint_hint()}: {zenoh_reason(exc)}") from None
         if cfg.secure:  # a refused handshake looks like an absent router
             raise MeshUnreachable(
-                f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({exc}); is the secure router running "
+                f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({zenoh_reason(exc)}); is the secure router running "
                 f"(`make up SECURE=1`), and does it accept principal {cfg.principal or secure_mod.OPERATOR!r}'s "
                 f"certificate and password from {cfg.secure}?"
             ) from None
         raise MeshUnreachable(
-            f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({exc}); is `lmdpgn router` running (`make up`)?"
+            f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({zenoh_reason(exc)}); is `lmdpgn router` running (`make up`)?"
         ) from None

@@ -9,6 +9,7 @@ its log. ``down`` stops exactly the pids it wrote (SIGTERM, then SIGKILL after a
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -73,6 +74,8 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
         for name, svc, args in plan:
             pid_file = run_dir / f"{name}.pid"
             if not (pid_file.exists() and _running(int(pid_file.read_text()))):
+                if name == "router" and _foreign_router(cfg):
+                    continue  # a router `up` did not start serves the port: join it
                 _spawn(name, exe + args, run_dir)
                 started.append(name)
             while session is None:  # the router must accept connections before anything else starts
@@ -84,10 +87,76 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
             while svc not in {s for s, _ in alive(session, cfg.prefix, timeout=1.0)}:
                 _check_alive_or_raise(name, run_dir, deadline, timeout)
                 time.sleep(0.05)
+        if any(n == "sim" for n, _, _ in plan) and "sim" not in started:  # a running mesh: host what it does not yet
+            started += _host_missing(session, cfg, workspaces, exe, mesh_args, run_dir, deadline, timeout)
     finally:
         if session is not None:
             session.close()
     return started
+
+
+def _foreign_router(cfg: MeshConfig) -> bool:
+    """True when a Zenoh router that ``up`` did not start answers on the port the router would
+    listen on; MeshUnreachable when another program holds that port."""
+    from services.mesh.config import tcp_ports_in_use
+
+    busy = tcp_ports_in_use(cfg.listen or cfg.connect or [cfg.default_endpoint()])
+    if not busy:
+        return False
+    try:
+        open_session(cfg).close()
+    except MeshUnreachable:
+        raise MeshUnreachable(f"cannot start the mesh's router on {', '.join(busy)}: another program, not a Zenoh router, "
+                              "listens there; stop it, or give `lmdpgn up` another port with --connect tcp/127.0.0.1:PORT") from None
+    return True
+
+
+def hosted_workspaces(session, prefix: str | None) -> set[str]:
+    """The workspaces the simulators on the mesh host (from their health)."""
+    from services.mesh.runtime import health_of
+
+    return {w for r in health_of(session, prefix, timeout=2.0) if not isinstance(r, tuple) and r.service == "sim"
+            for w in r.workspaces}
+
+
+def _host_missing(session, cfg: MeshConfig, workspaces: list[str], exe: list[str], mesh_args: list[str], run_dir: Path,
+                  deadline: float, timeout: float) -> list[str]:
+    """Start one more simulator, ``sim-{names}``, for the workspaces no simulator hosts yet (a
+    running simulator cannot take more); return its name, or nothing when all are hosted."""
+    hosted = hosted_workspaces(session, cfg.prefix)
+    missing = [w for w in workspaces if _ws_name(w) not in hosted]
+    if not missing:
+        return []
+    name = "sim-" + re.sub(r"[^A-Za-z0-9_.-]", "_", "-".join(_ws_name(w) for w in missing))[:48]
+    pid = pid_of(run_dir, name)
+    if pid is None or not _running(pid):
+        _spawn(name, exe + ["serve", "sim", "--workspace", *missing, *mesh_args], run_dir)
+    while not {_ws_name(w) for w in missing} <= hosted_workspaces(session, cfg.prefix):
+        _check_alive_or_raise(name, run_dir, deadline, timeout)
+        time.sleep(0.1)
+    return [name]
+
+
+def _ws_name(workspace: str) -> str:
+    """The name a simulator hosts a workspace under: its name, or a YAML file's stem."""
+    return Path(workspace).stem if workspace.endswith((".yaml", ".yml")) else workspace
+
+
+def missing(run_dir: Path, live_instances: list[str]) -> list[tuple[str, str]]:
+    """``(process name, why)`` of every process whose pid file is in ``run_dir`` and that is not
+    live on the mesh: it exited, or runs without its liveliness token (instances are named
+    ``{host}-{pid}``: services/mesh/runtime.py ``instance_id``)."""
+    out = []
+    for pid_file in sorted(run_dir.glob("*.pid")):
+        name, pid = pid_file.stem, pid_of(run_dir, pid_file.stem)
+        if pid is None:
+            continue
+        if any(i.endswith(f"-{pid}") for i in live_instances):
+            continue
+        log_path = run_dir / "logs" / f"{name}.log"
+        why = "runs but is not on the mesh (frozen, or lost its router?)" if _running(pid) else "exited"
+        out.append((name, f"pid {pid} {why}; see {log_path}"))
+    return out
 
 
 def _check_alive_or_raise(name: str, run_dir: Path, deadline: float, timeout: float) -> None:

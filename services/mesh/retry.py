@@ -103,7 +103,8 @@ def service_label(service: str, workspace: str | None = None) -> str:
 
 
 def retrying(fn: Callable[[], T], what: str, *, seen: set[str] | None = None, recover: Callable[[], None] | None = None,
-             stateful: bool = False, backoff: tuple[float, ...] | None = None, stop: threading.Event | None = None) -> T:
+             stateful: bool = False, backoff: tuple[float, ...] | None = None, stop: threading.Event | None = None,
+             answers_are_final: bool = False) -> T:
     """``fn()``, asked again with the back-off while its service ``what`` is lost.
 
     With ``seen`` (the job's set of services that have answered), a service not in it is not
@@ -111,6 +112,8 @@ def retrying(fn: Callable[[], T], what: str, *, seen: set[str] | None = None, re
     the next try once the service answers again: after lost episodes and, when ``stateful`` (a
     step: a timed-out step may have moved the episodes all the same), after any loss. Its own
     failures count as tries. ``stop`` (set by SIGTERM) ends the waiting at once with ``ServiceLost``.
+    With ``answers_are_final`` only silence is waited for: an error reply, ``not_ready`` included, is
+    raised at once.
     """
     attempt = 0
     must_recover = False
@@ -127,7 +130,8 @@ def retrying(fn: Callable[[], T], what: str, *, seen: set[str] | None = None, re
                 log.warning("%s answers again after %.1f s; going on", what, time.monotonic() - t0)
             return out
         except (NoReply, RemoteError) as exc:
-            if (episodes_lost(exc) and recover is None) or (seen is not None and what not in seen):
+            if (episodes_lost(exc) and recover is None) or (seen is not None and what not in seen) \
+                    or (answers_are_final and isinstance(exc, RemoteError)):
                 raise
             attempt += 1
             wait = on_lost(exc, attempt, what, backoff, waited_s=time.monotonic() - t0)

@@ -65,7 +65,65 @@ log = logging.getLogger(__name__)
 
 
 class MapError(ValueError):
-    """A map yaml or image that cannot be read as specified."""
+    """A map yaml or image that cannot be read as specified (one sentence, naming the file)."""
+
+
+MAX_IMAGE_PIXELS = 64_000_000
+"""pixels of a map image at most (8000 x 8000; the shipped maps have at most 1.7 million), read
+from the image's header before it is decoded: a 764 KiB PNG may claim 16384 x 16384"""
+MAX_GRID_CELLS = 4_000_000
+"""0.1 m cells of a map's grid at most (200 m x 200 m of floor), checked before resampling"""
+MAX_RESOLUTION_M = 0.25
+"""metres per pixel at most: coarser, a 0.9 m doorway is under four pixels, too few to tell a
+door from a wall for the 0.36 m robot"""
+MIN_RESOLUTION_M = 0.001
+"""metres per pixel at least (a millimetre; SLAM maps are 0.01-0.1)"""
+
+
+def shown(path: str | os.PathLike) -> str:
+    """A path as messages print it: relative to the working folder when inside it (never the
+    absolute path of a server's files in a message that may travel), else as given."""
+    path = os.fspath(path)
+    try:
+        rel = os.path.relpath(os.path.abspath(path))
+    except ValueError:
+        return path
+    return rel if not rel.startswith(os.pardir) else path
+
+
+def _yaml_file(path: str | os.PathLike, what: str):
+    """The parsed YAML of ``path``, or MapError naming the file and the problem."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return yaml.safe_load(f)
+    except FileNotFoundError:
+        raise MapError(f"{what} {shown(path)} does not exist") from None
+    except IsADirectoryError:
+        raise MapError(f"{what} {shown(path)} is a folder, not a file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapError(f"{what} {shown(path)} cannot be read ({exc.__class__.__name__}: {exc})") from None
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise MapError(f"{what} {shown(path)} is not valid YAML{at}: {getattr(exc, 'problem', None) or exc}") from None
+
+
+def _number(doc: dict, key: str, path, default=None, lo: float | None = None, hi: float | None = None) -> float:
+    """``doc[key]`` as a finite float within [lo, hi], else MapError naming the field."""
+    value = doc.get(key, default)
+    if isinstance(value, str):  # PyYAML reads 1e6 (no dot) as a string; yaml-cpp, as ROS, as a number
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MapError(f"{shown(path)}: {key} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise MapError(f"{shown(path)}: {key} must be finite, got {value}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise MapError(f"{shown(path)}: {key} {value:g} is outside {lo:g}..{hi:g}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -87,42 +145,86 @@ class MapSpec:
 def read_map_yaml(path: str | os.PathLike) -> MapSpec:
     """Parse a ROS ``map.yaml``; the image path is resolved relative to the yaml's folder."""
     path = os.fspath(path)
-    with open(path, encoding="utf-8") as f:
-        doc = yaml.safe_load(f)
+    doc = _yaml_file(path, "map file")
     if not isinstance(doc, dict):
-        raise MapError(f"{path}: not a yaml mapping")
+        raise MapError(f"map file {shown(path)} is not a YAML mapping of image, resolution, origin, ...")
     missing = [k for k in ("image", "resolution", "origin") if k not in doc]
     if missing:
-        raise MapError(f"{path}: missing field(s) {missing}")
-    origin = [float(v) for v in doc["origin"]]
-    if len(origin) == 2:
-        origin.append(0.0)
-    if len(origin) != 3:
-        raise MapError(f"{path}: origin must be [x, y, yaw], got {doc['origin']!r}")
+        raise MapError(f"map file {shown(path)} lacks {', '.join(missing)}")
+    raw = doc["origin"]
+    if not isinstance(raw, list) or len(raw) not in (2, 3):
+        raise MapError(f"{shown(path)}: origin must be [x, y, yaw] (metres, metres, radians), got {raw!r}")
+    origin = [_number({"origin": v}, "origin", path) for v in raw] + [0.0] * (3 - len(raw))
     mode = str(doc.get("mode", "trinary")).lower()
     if mode == "raw":
-        raise MapError(f"{path}: mode 'raw' is not supported (grid values are not occupancy classes); use trinary or scale")
+        raise MapError(f"{shown(path)}: mode 'raw' is not supported (grid values are not occupancy classes); use trinary or scale")
     if mode not in ("trinary", "scale"):
-        raise MapError(f"{path}: unknown mode {mode!r} (trinary, scale)")
+        raise MapError(f"{shown(path)}: unknown mode {mode!r} (trinary, scale)")
+    if not isinstance(doc["image"], str) or not doc["image"]:
+        raise MapError(f"{shown(path)}: image must be the image file's name, got {doc['image']!r}")
+    negate = doc.get("negate", 0)
+    if negate not in (0, 1) or isinstance(negate, float):
+        raise MapError(f"{shown(path)}: negate must be 0 or 1, got {negate!r}")
     spec = MapSpec(
-        image=os.path.join(os.path.dirname(os.path.abspath(path)), str(doc["image"])),
-        resolution=float(doc["resolution"]),
+        image=os.path.join(os.path.dirname(os.path.abspath(path)), doc["image"]),
+        resolution=_number(doc, "resolution", path, lo=MIN_RESOLUTION_M, hi=MAX_RESOLUTION_M),
         origin=(origin[0], origin[1], origin[2]),
-        negate=int(doc.get("negate", 0)),
-        occupied_thresh=float(doc.get("occupied_thresh", 0.65)),
-        free_thresh=float(doc.get("free_thresh", 0.196)),
+        negate=int(negate),
+        occupied_thresh=_number(doc, "occupied_thresh", path, 0.65, 0.0, 1.0),
+        free_thresh=_number(doc, "free_thresh", path, 0.196, 0.0, 1.0),
         mode=mode,
     )
-    if not spec.resolution > 0:
-        raise MapError(f"{path}: resolution must be > 0, got {spec.resolution}")
+    if not spec.free_thresh < spec.occupied_thresh:
+        raise MapError(f"{shown(path)}: free_thresh {spec.free_thresh:g} must be below occupied_thresh {spec.occupied_thresh:g}")
     return spec
 
 
+def image_size(path: str) -> tuple[int, int]:
+    """(width, height) pixels of an image, from its header alone (nothing is decoded)."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not os.path.isfile(path):
+        raise MapError(f"map image {shown(path)} does not exist")
+    try:
+        with Image.open(path) as im:  # lazy: reads the header only
+            return im.size
+    except Image.DecompressionBombError:
+        pass  # Pillow's own limit: read the size without it, to say it in our words
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise MapError(f"map image {shown(path)} is not an image file that can be read ({exc.__class__.__name__})") from None
+    limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+    try:
+        with Image.open(path) as im:
+            return im.size
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
+
+
+def check_map_size(spec: MapSpec, width: int, height: int) -> None:
+    """Refuse, before any decoding, an image over ``MAX_IMAGE_PIXELS`` or one whose grid at 0.1 m
+    would be over ``MAX_GRID_CELLS`` cells."""
+    name = shown(spec.image)
+    if width * height > MAX_IMAGE_PIXELS:
+        raise MapError(f"map image {name} claims {width} x {height} pixels, more than the {MAX_IMAGE_PIXELS:,} a map may have")
+    rows, cols = height * spec.resolution / RESOLUTION_M, width * spec.resolution / RESOLUTION_M
+    if rows * cols > MAX_GRID_CELLS:
+        raise MapError(f"map image {name} at {spec.resolution:g} m per pixel covers {width * spec.resolution:g} m x "
+                       f"{height * spec.resolution:g} m, more than the {MAX_GRID_CELLS:,} cells of 0.1 m a grid may have")
+
+
 def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """Grey values (float64, 0..255, image row 0 = top) and alpha (0..255) or None."""
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise MapError(f"cannot read map image {path}")
+    """Grey values (float64, 0..255, image row 0 = top) and alpha (0..255) or None. Check the size
+    first (``image_size``, ``check_map_size``): this decodes whatever the header claims."""
+    from cv2.utils import logging as cv_log
+
+    level = cv_log.getLogLevel()
+    cv_log.setLogLevel(cv_log.LOG_LEVEL_SILENT)  # a corrupt file is said in one sentence below, not in OpenCV's log too
+    try:
+        img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    finally:
+        cv_log.setLogLevel(level)
+    if img is None or img.size == 0:
+        raise MapError(f"map image {shown(path)} is corrupt or truncated: it does not decode")
     img = img.astype(np.float64)
     if img.max(initial=0) > 255:  # 16-bit image: scale to 8-bit as map_server (SDL) does
         img = img / 257.0
@@ -457,6 +559,7 @@ def load_occupancy(yaml_path: str | os.PathLike, crop_box=None) -> tuple[np.ndar
     No cleaning: see :func:`load_map` for the workspace.
     """
     spec = read_map_yaml(yaml_path)
+    check_map_size(spec, *image_size(spec.image))
     grey, alpha = read_image(spec.image)
     occ = classify(grey, spec, alpha)
     occ = np.flipud(occ)  # ROS image row 0 is the top (highest y); ours is the lowest y
@@ -468,10 +571,14 @@ def load_occupancy(yaml_path: str | os.PathLike, crop_box=None) -> tuple[np.ndar
 
 
 def _display_path(path) -> str:
-    """A shipped map's path from the repository root (the same on every machine), else absolute."""
+    """A shipped map's path from the repository root (the same on every machine), else its folder
+    and file name only: ``source`` travels to remote clients (``sim/{ws}/info``), which have no
+    business knowing where a server keeps its files."""
     path = os.path.abspath(path)
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    return os.path.relpath(path, root) if path.startswith(root + os.sep) else path
+    if path.startswith(root + os.sep):
+        return os.path.relpath(path, root)
+    return os.path.join(os.path.basename(os.path.dirname(path)), os.path.basename(path))
 
 
 def load_map(

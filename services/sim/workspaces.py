@@ -25,7 +25,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from services.core.grid import Workspace
 from services.sim import generate, maps
@@ -37,6 +36,33 @@ GOAL_CLEARANCE_M = 0.3
 """Least clearance (metres) of a workspace's goal from any non-free cell."""
 
 _KEYS = {"map", "crop", "goal", "start_distance", "paint_seed", "rooms", "name"}
+
+
+class WorkspaceError(ValueError):
+    """A workspace name that names none, or a workspace file that cannot be loaded: one sentence
+    naming the file (as given, never the absolute path of a server's files) and the problem."""
+
+
+def _numbers(doc: dict, key: str, n: int, path) -> tuple[float, ...]:
+    """``doc[key]`` as ``n`` finite numbers, else WorkspaceError naming the key."""
+    value = doc[key]
+    ok = isinstance(value, list) and len(value) == n and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value)
+    if not ok:
+        raise WorkspaceError(f"workspace file {maps.shown(path)}: {key} must be {n} finite numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def check_starts(ws: Workspace, path=None) -> None:
+    """Refuse a start-distance range that no start can meet: no cell where the robot fits lies
+    that far (geodesic metres) from the goal."""
+    from services.core import geodesic
+
+    try:
+        geodesic.StartSampler(ws, geodesic.distance_field(ws, cache_dir=None))
+    except ValueError as exc:
+        where = f"workspace file {maps.shown(path)}" if path is not None else f"workspace {ws.name!r}"
+        raise WorkspaceError(f"{where}: start_distance {list(ws.start_distance)} cannot be met ({exc})") from None
 
 
 def _shipped() -> list[str]:
@@ -56,34 +82,57 @@ def _freeze(ws: Workspace) -> Workspace:
 
 
 def load_workspace_file(path: str | os.PathLike) -> Workspace:
-    """Load a workspace yaml (see the module docstring); not cached."""
+    """Load a workspace yaml (see the module docstring); not cached. Raises ``WorkspaceError``
+    (a ValueError) with one sentence for anything wrong in it or in its map."""
+    given = path
     path = Path(path).resolve()
-    with open(path, encoding="utf-8") as f:
-        doc = yaml.safe_load(f)
+    try:
+        doc = maps._yaml_file(path, "workspace file")
+    except maps.MapError as exc:
+        raise WorkspaceError(str(exc).replace(str(path), maps.shown(given))) from None
+    name = maps.shown(given)
     if not isinstance(doc, dict):
-        raise ValueError(f"{path}: a workspace file must be a yaml mapping")
+        raise WorkspaceError(f"workspace file {name} is not a YAML mapping of map, goal, start_distance, ...")
     unknown = set(doc) - _KEYS
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; known: {sorted(_KEYS)}")
-    for key in ("map", "goal", "start_distance"):
-        if key not in doc:
-            raise ValueError(f"{path}: missing key {key!r}")
-    goal = tuple(float(v) for v in doc["goal"])
-    dmin, dmax = (float(v) for v in doc["start_distance"])
-    if len(goal) != 2 or not 0 <= dmin < dmax:
-        raise ValueError(f"{path}: goal must be [x, y] and start_distance [min, max] with 0 <= min < max")
-    ws = maps.load_map(
-        path.parent / doc["map"],
-        name=str(doc.get("name", path.stem)),
-        crop_box=doc.get("crop"),
-        goal=goal,  # type: ignore[arg-type]
-        start_distance=(dmin, dmax),
-        seed=int(doc.get("paint_seed", 0)),
-        rooms=doc.get("rooms"),
-    )
+        raise WorkspaceError(f"workspace file {name}: unknown key(s) {sorted(unknown)}; known: {sorted(_KEYS)}")
+    missing = [k for k in ("map", "goal", "start_distance") if k not in doc]
+    if missing:
+        raise WorkspaceError(f"workspace file {name} lacks {', '.join(missing)}")
+    goal = _numbers(doc, "goal", 2, given)
+    dmin, dmax = _numbers(doc, "start_distance", 2, given)
+    if not 0 <= dmin < dmax:
+        raise WorkspaceError(f"workspace file {name}: start_distance must be [min, max] metres with 0 <= min < max, "
+                             f"got {[dmin, dmax]}")
+    crop = _numbers(doc, "crop", 4, given) if doc.get("crop") is not None else None
+    seed = doc.get("paint_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise WorkspaceError(f"workspace file {name}: paint_seed must be a whole number >= 0, got {seed!r}")
+    rooms = doc.get("rooms")
+    if rooms is not None and not (isinstance(rooms, dict) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0 for v in rooms.values())):
+        raise WorkspaceError(f"workspace file {name}: rooms must map segment_rooms settings to positive numbers, got {rooms!r}")
+    if not isinstance(doc["map"], str) or not doc["map"]:
+        raise WorkspaceError(f"workspace file {name}: map must be the path of a ROS map yaml, got {doc['map']!r}")
+    try:
+        ws = maps.load_map(
+            path.parent / doc["map"],
+            name=str(doc.get("name", path.stem)),
+            crop_box=crop,
+            goal=goal,  # type: ignore[arg-type]
+            start_distance=(dmin, dmax),
+            seed=seed,
+            rooms=rooms,
+        )
+    except TypeError as exc:  # a rooms key segment_rooms does not take
+        raise WorkspaceError(f"workspace file {name}: rooms: {exc}") from None
+    except maps.MapError as exc:
+        raise WorkspaceError(f"workspace file {name}: {exc}") from None
     clear = maps.point_clearance_m(ws, *ws.goal)
     if clear < GOAL_CLEARANCE_M:
-        raise ValueError(f"{path}: goal {ws.goal} has clearance {clear:.2f} m < {GOAL_CLEARANCE_M} m")
+        raise WorkspaceError(f"workspace file {name}: goal {list(ws.goal)} has clearance {clear:.2f} m, "
+                             f"less than {GOAL_CLEARANCE_M} m")
+    check_starts(ws, given)
     return ws
 
 
@@ -97,18 +146,45 @@ def _load_cached(key: str) -> Workspace:
 def load_workspace(name_or_path: str) -> Workspace:
     """A workspace by built-in name, shipped name, or path to a workspace yaml (cached).
 
-    Raises ``ValueError`` naming the known workspaces when ``name_or_path`` is none of these.
+    Raises ``WorkspaceError`` (a ValueError) naming the known workspaces when ``name_or_path`` is
+    none of these, and saying what is wrong with a file that is one.
     """
     key = str(name_or_path)
+    check_name(key)
     if key in generate.BUILTINS:
         return _load_cached(key)
     shipped = WORKSPACE_DIR / f"{key}.yaml"
     if os.sep not in key and "/" not in key and shipped.is_file():
         return _load_cached(str(shipped.resolve()))
-    if key.endswith((".yaml", ".yml")) and Path(key).is_file():
+    try:
         return _load_cached(str(Path(key).resolve()))
-    known = ", ".join(n for n, _ in list_workspaces())
-    raise ValueError(f"unknown workspace {key!r}; known workspaces: {known} (or a path to a workspace .yaml)")
+    except WorkspaceError as exc:  # the cache is keyed by the resolved path: say it as it was given
+        raise WorkspaceError(str(exc).replace(maps.shown(Path(key).resolve()), key)) from None
+
+
+def known_names() -> list[str]:
+    """Every built-in and shipped workspace name."""
+    return [n for n, _ in list_workspaces()]
+
+
+def _did_you_mean(key: str) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(key, known_names(), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def check_name(name_or_path: str) -> None:
+    """Raise ``WorkspaceError`` unless ``name_or_path`` names a workspace (without loading it)."""
+    key = str(name_or_path)
+    if key in generate.BUILTINS or ("/" not in key and os.sep not in key and (WORKSPACE_DIR / f"{key}.yaml").is_file()):
+        return
+    if key.endswith((".yaml", ".yml")):
+        if not Path(key).is_file():
+            raise WorkspaceError(f"workspace file {key} does not exist")
+        return
+    raise WorkspaceError(f"unknown workspace {key!r}{_did_you_mean(key)}; known workspaces: {', '.join(known_names())} "
+                         "(or the path of a workspace .yaml)")
 
 
 def summary() -> list[dict]:

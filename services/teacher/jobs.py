@@ -134,24 +134,32 @@ def ranks_at(session, workspace: str, prefix: str | None = None, pose: tuple[flo
     from protocol.teacher import RanksRequest
     from services.mesh.runtime import NoReply, RemoteError
 
+    from services.mesh.runtime import alive
+
+    # a service live now that goes silent (restarting) is waited for; an answer, not_ready
+    # included (no model yet), is final; a service not live is said at once
+    seen = {service_label(s, workspace) for s, _ in alive(session, prefix, timeout=1.0)}
+
+    def asking(service: str, endpoint, request):
+        return retrying(lambda: ask(session, endpoint, request, timeout=30.0, prefix=prefix, workspace=workspace),
+                        service_label(service, workspace), seen=seen, answers_are_final=True)
+
     spec = ObserveSpec(fpv=True, fpv_size=fpv_size, local_map=False)
     safe = None
     if pose is not None:
-        r = ask(session, keys.SIM_RENDER, RenderRequest(poses=NDArray.of(np.array([pose], dtype=np.float64)), observe=spec),
-                timeout=30.0, prefix=prefix, workspace=workspace)
+        r = asking("sim", keys.SIM_RENDER, RenderRequest(poses=NDArray.of(np.array([pose], dtype=np.float64)), observe=spec))
         safe = np.array(r.safe.to_numpy(), dtype=bool)
         fpv = np.array(r.fpv.array.to_numpy())
     elif image is None:
-        obs = ask(session, keys.SIM_RESET, ResetRequest(count=1, seed=seed, observe=spec, tag="ranks"),
-                  timeout=30.0, prefix=prefix, workspace=workspace)
+        obs = asking("sim", keys.SIM_RESET, ResetRequest(count=1, seed=seed, observe=spec, tag="ranks"))
         b = batch_of(obs)
         pose, safe, fpv = tuple(float(v) for v in b.poses[0]), b.safe, b.fpv
     if image is not None:
         fpv = np.asarray(image, dtype=np.uint8)[None]
     if safe is None:
         safe = np.ones((1, 13), dtype=bool)
-    reply = ask(session, keys.TEACHER_RANKS, RanksRequest(images=Image(format="raw", array=NDArray.of(fpv)), safe=NDArray.of(safe)),
-                timeout=30.0, prefix=prefix, workspace=workspace)
+    reply = asking("teacher", keys.TEACHER_RANKS, RanksRequest(images=Image(format="raw", array=NDArray.of(fpv)),
+                                                               safe=NDArray.of(safe)))
     q, rk, tg = reply.q.to_numpy()[0], reply.ranks.to_numpy()[0], reply.targets.to_numpy()[0]
     best = None
     if pose is not None:

@@ -45,7 +45,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, NamedTuple, Protocol
+from typing import ClassVar, Literal, NamedTuple, Protocol
 
 import numpy as np
 
@@ -107,6 +107,15 @@ class Config:
     """models/{ws}/teacher.npz, checkpoints/{ws}/teacher.npz and runs/{run}/ go here"""
     threads: int = 1
     """torch CPU threads of the nearest-neighbour search (the embedding service needs the other core)"""
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "seed": (0, 2**63 - 1), "episodes": (0, 10_000_000), "episodes_per_m2": (0, 100_000),
+        "min_episodes": (1, 10_000_000), "max_episodes": (1, 10_000_000), "parallel": (1, 1024), "step_limit": (1, 10_000),
+        "h": (1e-6, 100), "k": (1, 64), "alpha": (0, 1), "gamma": (0, 1), "eps_start": (0, 1), "eps_end": (0, 1),
+        "eps_fraction": (0, 1), "success_bonus": (-100, 100), "collision_penalty": (-100, 100), "fpv_size": (16, 224),
+        "checkpoint_s": (0.1, 86_400), "threads": (1, 256)}
+    """the range of each number on the command line (services/core/configs.py); parallel and
+    step_limit are what one reset of the simulator takes, fpv_size what it renders"""
 
     def nnql(self) -> NNQLConfig:
         return NNQLConfig(h=self.h, k=self.k, kernel=self.kernel, alpha=self.alpha, gamma=self.gamma, init=self.init)

@@ -1,0 +1,260 @@
+"""A person's mistakes at the command line: one sentence on stderr, exit code 2, never a traceback.
+
+Most cases call ``services.cli.main`` in this process (what ``lmdpgn`` runs); the ones that must
+be whole processes (a router, a service's process name) run it as a subprocess. Mesh cases use a
+real router and simulator on a free loopback port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from services import cli
+from services.core.configs import parse_config
+from services.mesh import processes
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import Service
+from services.sim.service import Simulator, host, serve_simulator
+from services.sim.workspaces import load_workspace
+from services.teacher import train as teacher_train
+from tests.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def apartment(router, mesh_cfg):
+    """A simulator serving 'apartment' on the test's mesh, in this process."""
+    with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
+        serve_simulator(svc, Simulator({"apartment": host(load_workspace("apartment"), cache_dir=None)}))
+        yield
+
+
+def said(capsys) -> str:
+    """The one line on stderr (asserting there is exactly one and no traceback)."""
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and "Traceback" not in out
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def run(argv: list[str], capsys) -> tuple[int, str]:
+    code = cli.main(argv)
+    return code, said(capsys)
+
+
+def mesh_args(cfg: MeshConfig) -> list[str]:
+    return ["--connect", cfg.connect[0], "--prefix", cfg.prefix]
+
+
+def lmdpgn(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LMDPGN_")}
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
+def test_a_misspelt_workspace_in_sim_show_names_the_known_ones_and_the_closest(tmp_path, capsys):
+    code, line = run(["sim", "show", "--workspace", "hose", "--out", str(tmp_path / "x.png")], capsys)
+    assert code == 2
+    assert "unknown workspace 'hose' (did you mean 'house'?)" in line and "apartment, office, house" in line
+
+
+def test_eval_on_a_workspace_nobody_serves_names_the_served_ones_and_lmdpgn_up(apartment, mesh_cfg, capsys):
+    code, line = run(["eval", "--planner", "random", "--workspace", "ofice", *mesh_args(mesh_cfg)], capsys)
+    assert code == 2
+    assert "no simulator serves workspace 'ofice' (served now: apartment)" in line
+    assert "did you mean 'office'?" in line and "lmdpgn up --workspace" in line
+
+
+def test_eval_on_a_known_workspace_nobody_serves_says_how_to_host_it(apartment, mesh_cfg, capsys):
+    code, line = run(["eval", "--planner", "random", "--workspace", "intel_lab", *mesh_args(mesh_cfg)], capsys)
+    assert code == 2 and "host it with `lmdpgn up --workspace intel_lab`" in line
+
+
+@pytest.mark.parametrize("episodes", ["0", "100000", "many"])
+def test_episodes_outside_their_range_are_refused_saying_the_range(episodes, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["eval", "--planner", "random", "--workspace", "apartment", "--episodes", episodes])
+    assert info.value.code == 2
+    line = said(capsys)
+    assert line.startswith("lmdpgn eval: argument --episodes:") and "count" not in line
+    assert "1..1024" in line or "not a whole number" in line
+
+
+def test_the_help_of_eval_says_the_range_of_episodes():
+    (action,) = [a for a in _parser("eval")._actions if "--episodes" in a.option_strings]
+    assert "default 100, 1..1024" in action.help
+
+
+def test_invariance_at_no_places_is_refused(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["embed", "invariance", "--workspace", "apartment", "--places", "0"])
+    assert info.value.code == 2 and "--places: 0 is outside 1..5000" in said(capsys)
+
+
+def test_an_abbreviated_option_is_not_taken_for_the_whole_one(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["eval", "--planner", "random", "--workspace", "apartment", "--episode", "5"])
+    assert info.value.code == 2 and "unrecognized arguments: --episode 5" in said(capsys)
+
+
+def test_config_parsers_take_no_abbreviation_either(capsys):
+    with pytest.raises(SystemExit) as info:
+        parse_config(teacher_train.Config, ["--episode", "5"])
+    assert info.value.code == 2
+
+
+def test_a_config_number_outside_its_range_is_refused(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["train", "teacher", "--workspace", "apartment", "--parallel", "0"])
+    assert info.value.code == 2 and "--parallel: 0 is outside 1..1024" in said(capsys)
+
+
+def test_out_into_a_missing_folder_is_refused_before_any_work(tmp_path, capsys):
+    code, line = run(["sim", "show", "--workspace", "apartment", "--out", str(tmp_path / "no" / "x.png")], capsys)
+    assert code == 2 and "does not exist (create it first)" in line
+
+
+def test_sim_show_refuses_a_pose_inside_a_wall(tmp_path, capsys):
+    code, line = run(["sim", "show", "--workspace", "apartment", "--pose", "0.05,0.05,0", "--out", str(tmp_path / "x.png")],
+                     capsys)
+    assert code == 2 and "does not fit at (0.05, 0.05)" in line
+
+
+def test_sim_show_writes_a_picture_with_a_legend_under_the_maps(tmp_path, capsys):
+    import cv2
+
+    out = tmp_path / "x.png"
+    assert cli.main(["sim", "show", "--workspace", "apartment", "--pose", "2.5,2.0,90", "--out", str(out)]) == 0
+    capsys.readouterr()
+    picture = cv2.imread(str(out))
+    assert picture is not None and picture.shape[1] > 600
+    legend = picture[-30:]
+    assert (legend < 128).any() and (legend == 255).mean() > 0.8  # text on white
+
+
+def test_an_unreachable_router_is_one_sentence_without_rust_source_paths(capsys):
+    code, line = run(["status", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
+    assert code == 2 and "cannot reach a Zenoh router" in line
+    assert ".rs" not in line and ".cargo" not in line
+
+
+def test_a_router_on_a_port_in_use_says_so_at_once():
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = lmdpgn("router", "--listen", f"tcp/127.0.0.1:{port}", "--prefix", "busy")
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert f"tcp/127.0.0.1:{port}: another program listens there already" in lines[0]
+
+
+def test_status_exits_1_naming_a_service_up_started_that_is_gone(router, mesh_cfg, tmp_path, capsys):
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    frozen = subprocess.Popen(["sleep", "30"])
+    try:
+        (tmp_path / "oracle.pid").write_text(f"{gone.pid}\n")
+        (tmp_path / "teacher.pid").write_text(f"{frozen.pid}\n")
+        code = cli.main(["status", "--run-dir", str(tmp_path), *mesh_args(mesh_cfg)])
+        out, err = capsys.readouterr()
+    finally:
+        frozen.kill()
+        frozen.wait()
+    assert code == 1 and "Traceback" not in err
+    assert "oracle     -" in out and f"MISSING: pid {gone.pid} exited" in out
+    assert f"MISSING: pid {frozen.pid} runs but is not on the mesh" in out
+    assert "not every service is up: oracle, teacher" in err
+
+
+def test_up_on_a_running_mesh_starts_a_simulator_for_a_workspace_it_does_not_host(tmp_path):
+    port = free_port()
+    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{port}"], prefix=f"up{port}")
+    plan = [("sim", "sim", ["serve", "sim", "--workspace", "tb3_world"])]
+    try:
+        assert processes.up(cfg, ["tb3_world"], timeout=60.0, run_dir=tmp_path, services=plan) == ["router", "sim"]
+        started = processes.up(cfg, ["tb3_world", "apartment"], timeout=60.0, run_dir=tmp_path, services=plan)
+        assert started == ["sim-apartment"]
+        assert processes.up(cfg, ["tb3_world", "apartment"], timeout=60.0, run_dir=tmp_path, services=plan) == []
+    finally:
+        processes.down(run_dir=tmp_path)
+
+
+def test_up_with_a_misspelt_workspace_says_so_before_starting_anything(capsys):
+    code, line = run(["up", "--workspace", "intel_lb", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
+    assert code == 2 and "unknown workspace 'intel_lb' (did you mean 'intel_lab'?)" in line
+
+
+def test_serve_with_an_unknown_workspace_is_one_sentence_and_exit_code_2():
+    done = lmdpgn("serve", "sim", "--workspace", "hose", "--connect", f"tcp/127.0.0.1:{free_port()}")
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert done.returncode == 2 and lines == [ln for ln in lines if ln.startswith("lmdpgn: unknown workspace 'hose'")]
+
+
+@pytest.mark.skipif(shutil.which("pgrep") is None, reason="no pgrep here")
+def test_a_service_process_is_found_by_pgrep_under_its_name(router, mesh_cfg):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LMDPGN_")}
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "oracle", *mesh_args(mesh_cfg)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30.0
+        while True:
+            found = subprocess.run(["pgrep", "-x", "lmdpgn-oracle"], capture_output=True, text=True, check=False).stdout.split()
+            if str(proc.pid) in found:
+                break
+            assert proc.poll() is None and time.monotonic() < deadline, "pgrep -x lmdpgn-oracle never found the service"
+            time.sleep(0.1)
+        cmdline = Path(f"/proc/{proc.pid}/cmdline").read_text().replace("\0", " ")
+        assert cmdline.startswith("lmdpgn-oracle serve oracle")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15)
+
+
+def _parser(*path: str) -> argparse.ArgumentParser:
+    p = cli.build_parser()
+    for name in path:
+        (sub,) = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        p = sub.choices[name]
+    return p
+
+
+def _options(p: argparse.ArgumentParser, path=("lmdpgn",)):
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sp in a.choices.items():
+                yield from _options(sp, (*path, name))
+        elif not isinstance(a, argparse._HelpAction):
+            yield " ".join(path), a
+
+
+def test_every_option_has_help_saying_its_default():
+    missing = []
+    for where, a in _options(cli.build_parser()):
+        flag = isinstance(a, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+        if not a.help:
+            missing.append(f"{where} {a.dest}: no help")
+        elif a.option_strings and not flag and not a.required and a.default not in (None, [], argparse.SUPPRESS) \
+                and "default" not in a.help:
+            missing.append(f"{where} {a.option_strings[0]}: no default in its help")
+    assert not missing, missing
+
+
+@pytest.mark.parametrize("command", [("eval",), ("embed",), ("sim", "show"), ("status",), ("up",), ("distill",),
+                                     ("train", "teacher"), ("ranks",)])
+def test_every_number_option_of_a_command_says_its_range(command):
+    numbers = [a for _, a in _options(_parser(*command)) if getattr(a.type, "__name__", "") in ("int", "float")]
+    assert numbers
+    assert not [a.option_strings[0] for a in numbers if ".." not in (a.help or "")]
