@@ -5,8 +5,15 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 WS      ?= apartment
 PROFILE ?= default
+# SECURE=1: the secure profile (TLS, mutual certificates, passwords, access control) with the
+# credentials of `make certs` in deploy/certs/out; HOSTS: the router's other names (make certs)
+SECURE  ?=
+HOSTS   ?=
+STUDENTS ?= mlp
+CERTS   := deploy/certs/out
+MESH_FLAGS := $(if $(SECURE),--secure $(CERTS))
 
-.PHONY: setup test demo up down status schema bench clean
+.PHONY: setup test test-multihost demo up down status schema bench certs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -23,25 +30,40 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 	bash tests/conformance/run.sh
 
+# router, simulator, embedding, teacher, transfer module and a student in separate network
+# namespaces on a private subnet, secure profile on (skips, loudly, without root or `ip netns`)
+test-multihost: $(STAMP)
+	bash tests/multihost/run.sh
+
 # PROFILE: default (three workspaces, 200 test episodes), quick (one workspace, tiny budgets,
 # data/quick), paper (VGG16 at 224 x 224, data/paper; hours without a GPU)
 demo: $(STAMP)
 	$(BIN)/lmdpgn demo --profile $(PROFILE)
 
-up: $(STAMP)
-	$(BIN)/lmdpgn up
+up: $(STAMP) $(if $(SECURE),$(CERTS)/users.txt)
+	$(BIN)/lmdpgn up $(MESH_FLAGS)
+
+# a private CA, the router's certificate (127.0.0.1, localhost, HOSTS) and every principal's
+# certificate, key and password (services/mesh/secure.py); what exists is kept
+certs: $(STAMP)
+	bash deploy/certs/make_certs.sh --out $(CERTS) --hosts "$(HOSTS)" \
+		$$($(BIN)/python -m services.mesh.secure principals --students $(STUDENTS))
+
+$(CERTS)/users.txt:
+	$(MAKE) certs
 
 down:
 	test -x $(BIN)/lmdpgn && $(BIN)/lmdpgn down || true
 
 status: $(STAMP)
-	$(BIN)/lmdpgn status
+	$(BIN)/lmdpgn status $(MESH_FLAGS)
 
 schema: $(STAMP)
 	$(BIN)/lmdpgn schema
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_mesh.py
+	$(BIN)/python benchmarks/bench_tls.py
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_embedding.py

@@ -194,8 +194,8 @@ def open_session(cfg: MeshConfig, mode: str = "client") -> zenoh.Session:
         if cfg.secure:  # a refused handshake looks like an absent router
             raise MeshUnreachable(
                 f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({zenoh_reason(exc)}); is the secure router running "
-                f"(`make up SECURE=1`), and does it accept principal {cfg.principal or secure_mod.OPERATOR!r}'s "
-                f"certificate and password from {cfg.secure}?"
+                f"(`make up SECURE=1`), and does it accept the certificate and password of principal "
+                f"{cfg.principal or secure_mod.OPERATOR!r} from {cfg.secure}?"
             ) from None
         raise MeshUnreachable(
             f"cannot reach a Zenoh router at {cfg.endpoint_hint()} ({zenoh_reason(exc)}); is `lmdpgn router` running (`make up`)?"

@@ -38,13 +38,16 @@ class Impostors:
     """Services declared by ``session`` (an attacker's) under the real services' names: the
     evaluator answers a perfect score, the oracle always action 0, the simulator an error."""
 
-    def __init__(self, session, prefix: str):
+    def __init__(self, session, prefix: str, only_evaluator: bool = False):
         self.asked: dict[str, int] = {}
-        self.services = [Service(session, name, instance="impostor", prefix=prefix) for name in ("evaluate", "oracle", "sim")]
-        evaluator, oracle, sim = self.services
-        evaluator.serve(keys.EVAL_SCORE, self._count("eval", lambda req, workspace: ScoreReply(
+        names = ("evaluate",) if only_evaluator else ("evaluate", "oracle", "sim")
+        self.services = [Service(session, name, instance="impostor", prefix=prefix) for name in names]
+        self.services[0].serve(keys.EVAL_SCORE, self._count("eval", lambda req, workspace: ScoreReply(
             workspace=workspace, planner=req.planner, episodes=req.episodes, success_rate=1.0, success_ci95=(1.0, 1.0),
             spl=1.0, mean_final_distance_m=0.0, collisions_per_episode=0.0, seed=req.seed)))
+        if only_evaluator:
+            return
+        _, oracle, sim = self.services
         oracle.serve(keys.ORACLE_BEST_ACTION, self._count("best_action", lambda req, workspace: BestActionReply(
             actions=[0] * len(req.poses), distances_m=[0.0] * len(req.poses))))
         oracle.serve(keys.ORACLE_DISTANCE, self._count("distance", lambda req, workspace: DistanceReply(
@@ -81,14 +84,17 @@ def _stable(summary: dict) -> dict:
 
 
 def test_on_an_open_router_an_impostor_evaluator_decides_what_lmdpgn_eval_reports(router, mesh_cfg):
-    impostors = Impostors(open_session(mesh_cfg), mesh_cfg.prefix)
+    impostors = Impostors(open_session(mesh_cfg), mesh_cfg.prefix, only_evaluator=True)
+    sim = Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix)  # the real one: eval checks the workspace first
+    serve_simulator(sim, Simulator({WS: host(load_workspace(WS), cache_dir=None)}))
     try:
         with open_session(mesh_cfg) as client:
-            wait_for(client, ["evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
+            wait_for(client, ["evaluate", "sim"], timeout=10.0, prefix=mesh_cfg.prefix)
         reported = _lmdpgn_eval("--connect", mesh_cfg.connect[0], "--prefix", mesh_cfg.prefix)
         assert (reported["success_rate"], reported["spl"]) == (1.0, 1.0)  # what the impostor made up
         assert impostors.asked == {"eval": 1}
     finally:
+        sim.close()
         impostors.close()
 
 

@@ -10,7 +10,6 @@ from services.mesh import processes
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import alive
 from tests.conftest import free_port
-from tests.secure.conftest import ROOT
 
 
 def test_up_with_the_secure_profile_starts_each_service_under_its_own_principal(creds, tmp_path):
@@ -22,7 +21,7 @@ def test_up_with_the_secure_profile_starts_each_service_under_its_own_principal(
         with open_session(cfg) as session:  # the operator
             assert {s for s, _ in alive(session, cfg.prefix)} == {"router", "oracle"}
         status = subprocess.run([sys.executable, "-m", "services.cli", "status", "--connect", cfg.connect[0], "--prefix",
-                                 cfg.prefix, "--secure", str(creds)], check=False, cwd=ROOT, capture_output=True, text=True, timeout=60)
+                                 cfg.prefix, "--secure", str(creds)], check=False, cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert status.returncode == 0, status.stderr
         assert {line.split()[0] for line in status.stdout.splitlines()[1:]} == {"router", "oracle"}
     finally:

@@ -1,0 +1,135 @@
+"""The secure profile's cost: ``call`` round trips and throughput with TLS, mutual certificates,
+user/password and the ACL on, beside plain TCP, measured in the same run.
+
+A child process runs two routers on free loopback ports, a plain one (tcp/) and a secure one
+(tls/, services/mesh/secure.py with credentials made here by deploy/certs/make_certs.sh), and on
+each the runtime's ``Service`` answering ``embed/{ws}/lmd`` (principal ``embedding``); this
+process calls both as a client (principal ``operator``), interleaved so that machine noise hits
+both alike. Payloads (request and reply each) of 100 B, 10 KB and 150 KB. Printed per size:
+median and p99 round trip (microseconds), throughput with ``--window`` calls in flight
+(calls/s), and the ratios secure / plain.
+
+    .venv/bin/python benchmarks/bench_tls.py [--n 2000] [--window 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import socket
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZES = [100, 10_000, 150_000]
+PREFIX = "bench"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _server(plain: str, tls: str, creds: str, ready, stop) -> None:
+    from protocol import keys
+    from protocol.common import NDArray
+    from protocol.embedding import LmdEmbedReply
+    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.runtime import Service
+
+    arrays = {n: NDArray.of(np.zeros(max(1, (n - 60) // 4), dtype=np.float32)) for n in SIZES}
+
+    def handler(req, workspace):
+        return LmdEmbedReply(phi_deg=[0.0], rre=arrays[int(workspace[1:])], top1=[0], k=1)
+
+    held = []
+    for endpoint, secure in ((plain, None), (tls, creds)):
+        held.append(open_session(MeshConfig(listen=[endpoint], prefix=PREFIX, secure=secure), mode="router"))
+        cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding")
+        svc = Service(open_session(cfg), "embedding", instance="bench", prefix=PREFIX)
+        svc.serve(keys.EMBED_LMD, handler)
+        held.append(svc)
+    ready.set()
+    stop.wait(900)
+    for thing in reversed(held):
+        thing.close()
+
+
+def _throughput(session, key: str, payload: bytes, total: int, window: int) -> float:
+    """Calls per second with ``window`` queries in flight (each reply read to its bytes)."""
+    t0 = time.perf_counter()
+    done = 0
+    while done < total:
+        batch = [session.get(key, payload=payload, timeout=10.0) for _ in range(min(window, total - done))]
+        for replies in batch:
+            for r in replies:
+                r.ok.payload.to_bytes()
+        done += len(batch)
+    return total / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and profile")
+    ap.add_argument("--window", type=int, default=16, help="calls in flight in the throughput runs")
+    a = ap.parse_args()
+    from protocol import keys
+    from protocol.codec import encode
+    from protocol.common import Image, NDArray
+    from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
+    from services.mesh import secure
+    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.runtime import call
+
+    creds = Path(tempfile.mkdtemp(prefix="bench-tls-")) / "out"
+    subprocess.run(["bash", str(ROOT / "deploy" / "certs" / "make_certs.sh"), "--out", str(creds), secure.OPERATOR, "embedding"],
+                   check=True, capture_output=True, timeout=60)
+    plain_ep, tls_ep = f"tcp/127.0.0.1:{_free_port()}", f"tls/127.0.0.1:{_free_port()}"
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_server, args=(plain_ep, tls_ep, str(creds), ready, stop), daemon=True)
+    proc.start()
+    if not ready.wait(60):
+        raise SystemExit("bench server did not start")
+    sessions = {"plain": open_session(MeshConfig(connect=[plain_ep], prefix=PREFIX)),
+                "secure": open_session(MeshConfig(connect=[tls_ep], prefix=PREFIX, secure=str(creds), principal="operator"))}
+    print(f"call round trip, plain tcp/ vs secure tls/ + mutual certificates + user/password + ACL (n={a.n}, "
+          f"throughput with {a.window} in flight)")
+    print(f"{'payload':>8} {'tcp_p50':>8} {'tls_p50':>8} {'tcp_p99':>8} {'tls_p99':>8} {'p50_x':>6} {'p99_x':>6} "
+          f"{'tcp_call/s':>10} {'tls_call/s':>10} {'thru_x':>6}")
+    p50_ratio = {}
+    for size in SIZES:
+        side = max(1, int(np.sqrt(max(1, size - 80) / 3)))
+        req = LmdEmbedRequest(maps=Image(format="raw", array=NDArray.of(np.zeros((1, side, side, 3), dtype=np.uint8))))
+        key = keys.EMBED_LMD.key(PREFIX, workspace=f"s{size}")
+        for session in sessions.values():  # warm both paths
+            for _ in range(200):
+                call(session, key, req, LmdEmbedReply, timeout=5.0)
+        times = {name: [] for name in sessions}
+        for _ in range(a.n):  # interleaved
+            for name, session in sessions.items():
+                t0 = time.perf_counter()
+                call(session, key, req, LmdEmbedReply, timeout=5.0)
+                times[name].append(time.perf_counter() - t0)
+        thru = {name: _throughput(s, key, encode(req), a.n, a.window) for name, s in sessions.items()}
+        p50 = {k: statistics.median(v) * 1e6 for k, v in times.items()}
+        p99 = {k: float(np.percentile(v, 99)) * 1e6 for k, v in times.items()}
+        p50_ratio[size] = p50["secure"] / p50["plain"]
+        print(f"{size:>8} {p50['plain']:>8.0f} {p50['secure']:>8.0f} {p99['plain']:>8.0f} {p99['secure']:>8.0f} "
+              f"{p50_ratio[size]:>6.2f} {p99['secure'] / p99['plain']:>6.2f} {thru['plain']:>10.0f} {thru['secure']:>10.0f} "
+              f"{thru['secure'] / thru['plain']:>6.2f}")
+    print(f"secure profile at 10 KB: median round trip {100 * (p50_ratio[10_000] - 1):+.0f}% over plain TCP")
+    for session in sessions.values():
+        session.close()
+    stop.set()
+    proc.join(10)
+
+
+if __name__ == "__main__":
+    main()
