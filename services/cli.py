@@ -335,7 +335,8 @@ def _cmd_eval(a):
         raise UsageError(f"eval: {' '.join(str(exc).split())}") from None
     prefix = _cfg(a).prefix
     with _session(a) as session:
-        _check_served(session, prefix, a.workspace)
+        # the workspace is checked where this process drives the simulator: through the evaluator, the
+        # evaluator says what is missing, and a principal that may only ask it (a student) may not ask sim/
         if not a.in_process and alive(session, prefix, "evaluate", timeout=2.0):
             from services.mesh.retry import retrying
 
@@ -347,6 +348,7 @@ def _cmd_eval(a):
         else:
             from tqdm import tqdm
 
+            _check_served(session, prefix, a.workspace)
             try:
                 planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size,
                                        data_dir=a.data_dir)

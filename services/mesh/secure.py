@@ -51,7 +51,7 @@ ASKS: dict[str, tuple[Endpoint, ...]] = {
     "oracle": (keys.SIM_INFO,),  # it learns each workspace from the simulator
     "embedding": (keys.SIM_INFO, keys.SIM_RENDER),  # `lmdpgn train embedding` renders its data sets
     "teacher": (keys.EMBED_FPV,  # the service embeds images; `lmdpgn train teacher` also rolls out episodes
-                keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.SIM_RENDER, keys.ORACLE_REWARD, keys.ORACLE_BEST_ACTION),
+                keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.ORACLE_REWARD),  # (`lmdpgn ranks` is the operator's)
     "distill": (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.TEACHER_RANKS, keys.EMBED_LMD),  # `lmdpgn distill`
     "student": (keys.EMBED_FPV, keys.EMBED_LMD, keys.TEACHER_RANKS, keys.EVAL_SCORE, keys.KD_DATASET),
     "evaluate": (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.SIM_RENDER, keys.ORACLE_DISTANCE,
