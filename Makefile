@@ -69,6 +69,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_embedding.py
 	$(BIN)/python benchmarks/bench_nnql.py
 	$(BIN)/python benchmarks/bench_teacher.py
+	$(BIN)/python benchmarks/bench_load.py
 
 clean: down
 	rm -rf $(VENV) run build *.egg-info .pytest_cache .hypothesis

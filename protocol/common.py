@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from protocol.actions import NUM_ACTIONS, Action
+from protocol.limits import MAX_ABS_PSI_DEG, MAX_ARRAY_BYTES, MAX_COORDINATE_M
 from protocol.version import SCHEMA_VERSION
 
 __all__ = [
@@ -30,9 +31,6 @@ __all__ = [
     "MAX_ARRAY_BYTES",
     "DTYPES",
 ]
-
-MAX_ARRAY_BYTES = 64 * 1024 * 1024
-"""Largest array a message may carry, bytes (checked from dtype and shape before any copy)."""
 
 DTYPES = ("uint8", "int8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool")
 """The dtypes an array may have on the wire. Byte order is little-endian, C order."""
@@ -126,9 +124,9 @@ class Image(Value):
 class Pose(Value):
     """A robot pose in the world frame: x, y in metres; psi in degrees counter-clockwise from +x."""
 
-    x: float = Field(description="metres, world frame")
-    y: float = Field(description="metres, world frame")
-    psi: float = Field(description="heading, degrees counter-clockwise from +x, world frame")
+    x: float = Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, description="metres, world frame")
+    y: float = Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, description="metres, world frame")
+    psi: float = Field(ge=-MAX_ABS_PSI_DEG, le=MAX_ABS_PSI_DEG, description="heading, degrees counter-clockwise from +x, world frame")
 
 
 class ErrorCode(str, Enum):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Image, Message, NDArray
+from protocol.limits import MAX_DATASET_PAGE
 
 
 class KdSample(Message):
@@ -24,7 +25,7 @@ class KdSample(Message):
 
 class DatasetRequest(Message):
     offset: int = Field(0, ge=0)
-    limit: int = Field(256, ge=1, le=4096)
+    limit: int = Field(256, ge=1, le=MAX_DATASET_PAGE, description="samples per page")
     merged: bool = Field(True, description="the merged data set (sampling-efficient KD) or every raw sample")
 
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Image, Message, NDArray
+from protocol.limits import MAX_FPV_EMBED_PIXELS, MAX_IMAGE_SIDE, MAX_LMD_EMBED_PIXELS
 
 
 class FpvEmbedRequest(Message):
-    images: Image = Field(description="uint8 RGB (N, H, W, 3) raw, or one PNG; any size, resized to the model's input")
+    images: Image = Field(description="uint8 RGB (N, H, W, 3) raw, or one PNG; sides up to "
+                                      f"{MAX_IMAGE_SIDE} px, resized to the model's input side S; N x S^2 <= {MAX_FPV_EMBED_PIXELS}")
     k: int | None = Field(None, ge=1, le=600, description="top-K of the reciprocal-rank embedding; default: the artefact's")
 
 
@@ -20,7 +22,8 @@ class FpvEmbedReply(Message):
 
 
 class LmdEmbedRequest(Message):
-    maps: Image = Field(description="uint8 RGB local maps (N, S, S, 3), egocentric, heading up, black = unknown")
+    maps: Image = Field(description="uint8 RGB local maps (N, S, S, 3), egocentric, heading up, black = unknown; sides up "
+                                    f"to {MAX_IMAGE_SIDE} px, resized to the model's input side S; N x S^2 <= {MAX_LMD_EMBED_PIXELS}")
     k: int | None = Field(None, ge=1, le=50)
 
 

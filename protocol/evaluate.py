@@ -9,17 +9,24 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Message, NDArray
+from protocol.limits import (
+    MAX_EPISODES,
+    MAX_EVAL_EPISODE_STEPS,
+    MAX_EVAL_STEP_LIMIT,
+    MAX_TRAJECTORIES,
+)
 
 
 class ScoreRequest(Message):
     planner: str = Field(description="random | oracle | teacher | student:<name> (any student that answers "
                                      "student/<name>/{ws}/act, a foreign one included)")
-    episodes: int = Field(100, ge=1, le=10_000, description="test episodes; the evaluator also bounds episodes x step_limit")
+    episodes: int = Field(100, ge=1, le=MAX_EPISODES, description="test episodes (one reset of the simulator starts them "
+                          f"all); also episodes x step_limit is at most {MAX_EVAL_EPISODE_STEPS}")
     seed: int = Field(0, ge=0, description="seed of the starts (and of the random planner)")
-    step_limit: int = Field(50, ge=1, le=1000, description="steps per episode (the paper's 50)")
+    step_limit: int = Field(50, ge=1, le=MAX_EVAL_STEP_LIMIT, description="steps per episode (the paper's 50)")
     fpv_size: int = Field(64, ge=16, le=224, description="side of the first-person images given to the teacher, pixels "
                                                           "(the size it was trained on: 64, or 224 in the paper profile)")
-    trajectories: int = Field(0, ge=0, le=32, description="answer the poses of the first this many episodes")
+    trajectories: int = Field(0, ge=0, le=MAX_TRAJECTORIES, description="answer the poses of the first this many episodes")
 
 
 class ScoreReply(Message):
@@ -34,6 +41,6 @@ class ScoreReply(Message):
     seed: int
     picture: str | None = Field(None, description="path, on the evaluator's host, of a PNG of the first episodes' "
                                                   "trajectories on the workspace map (start red, path blue, goal green)")
-    trajectories: list[NDArray] | None = Field(None, max_length=32, description="float64 (T, 3) per episode, the first "
+    trajectories: list[NDArray] | None = Field(None, max_length=MAX_TRAJECTORIES, description="float64 (T, 3) per episode, the first "
                                                "ScoreRequest.trajectories episodes: x m, y m, psi deg, world frame, "
                                                "from the start to the last pose")

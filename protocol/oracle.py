@@ -5,10 +5,13 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Message, Pose, Value
+from protocol.limits import MAX_BATCH, MAX_BEST_ACTION_POSES, POSE_MARGIN_M
+
+_BOUNDS = f"world frame; each within {POSE_MARGIN_M:g} m of the workspace's grid (InfoReply origin and grid shape)"
 
 
 class DistanceRequest(Message):
-    poses: list[Pose] = Field(min_length=1, max_length=4096, description="world frame")
+    poses: list[Pose] = Field(min_length=1, max_length=MAX_BATCH, description=_BOUNDS)
 
 
 class DistanceReply(Message):
@@ -21,7 +24,7 @@ class Transition(Value):
 
 
 class RewardRequest(Message):
-    transitions: list[Transition] = Field(min_length=1, max_length=4096)
+    transitions: list[Transition] = Field(min_length=1, max_length=MAX_BATCH, description=f"poses {_BOUNDS}")
 
 
 class RewardReply(Message):
@@ -30,7 +33,7 @@ class RewardReply(Message):
 
 
 class BestActionRequest(Message):
-    poses: list[Pose] = Field(min_length=1, max_length=4096, description="world frame")
+    poses: list[Pose] = Field(min_length=1, max_length=MAX_BEST_ACTION_POSES, description=_BOUNDS)
 
 
 class BestActionReply(Message):

@@ -15,6 +15,12 @@ from pydantic import Field, model_validator
 
 from protocol.actions import NUM_ACTIONS
 from protocol.common import Image, Message, NDArray, Pose, Value
+from protocol.limits import (
+    MAX_BATCH,
+    MAX_EPISODES,
+    MAX_IMAGE_BATCH_BYTES,
+    MAX_STEP_LIMIT,
+)
 
 ActionIndex = Annotated[int, Field(ge=0, le=NUM_ACTIONS - 1)]
 EpisodeId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
@@ -59,10 +65,11 @@ class ResetRequest(Message):
     """Start ``count`` episodes. Episode k of seed s has id '{s}-{k}' ('{tag}-{s}-{k}' with a tag)
     and its own generator, seeded by (s, k) alone."""
 
-    count: int = Field(1, ge=1, le=1024)
+    count: int = Field(1, ge=1, le=MAX_EPISODES, description="episodes to start; also count x side^2 x 3 bytes of each "
+                       f"kind of image observed is at most {MAX_IMAGE_BATCH_BYTES} (protocol/limits.py)")
     seed: int = Field(0, ge=0, le=2**63 - 1)
-    step_limit: int = Field(50, ge=1, le=10_000, description="steps before the episode ends unsuccessful")
-    starts: list[Pose] | None = Field(None, max_length=1024, description="explicit start poses (world frame); else drawn from the start-distance range")
+    step_limit: int = Field(50, ge=1, le=MAX_STEP_LIMIT, description="steps before the episode ends unsuccessful")
+    starts: list[Pose] | None = Field(None, max_length=MAX_EPISODES, description="explicit start poses (world frame); else drawn from the start-distance range")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
     tag: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.]+$",
                             description="namespaces the episode ids, so that clients using the same seed do not replace each other's episodes")
@@ -98,8 +105,9 @@ class Observations(Message):
 class StepRequest(Message):
     """Apply one action to each of several running episodes."""
 
-    episodes: list[EpisodeId] = Field(min_length=1, max_length=1024)
-    actions: list[ActionIndex] = Field(min_length=1, max_length=1024, description="robot frame, 0..12")
+    episodes: list[EpisodeId] = Field(min_length=1, max_length=MAX_EPISODES, description="episodes to move; also their "
+                                      f"number x side^2 x 3 bytes of each kind of image observed is at most {MAX_IMAGE_BATCH_BYTES}")
+    actions: list[ActionIndex] = Field(min_length=1, max_length=MAX_EPISODES, description="robot frame, 0..12")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
 
     @model_validator(mode="after")
@@ -112,15 +120,16 @@ class StepRequest(Message):
 class RenderRequest(Message):
     """Render many poses at once (for data sets). No episode is touched."""
 
-    poses: NDArray = Field(description="float64 (N, 3): x m, y m, psi deg, world frame; N <= 4096")
+    poses: NDArray = Field(description=f"float64 (N, 3): x m, y m, psi deg, world frame; N <= {MAX_BATCH}, and N x side^2 x 3 "
+                                       f"bytes of each kind of image asked for is at most {MAX_IMAGE_BATCH_BYTES}")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
     seed: int = Field(0, ge=0, le=2**63 - 1, description="seeds the noise when observe.noise")
 
     @model_validator(mode="after")
     def _poses_shape(self) -> "RenderRequest":
         shape = self.poses.shape
-        if self.poses.dtype not in ("float64", "float32") or len(shape) != 2 or shape[1] != 3 or not 1 <= shape[0] <= 4096:
-            raise ValueError(f"poses must be float64 (N, 3) with 1 <= N <= 4096, got {self.poses.dtype} {shape}")
+        if self.poses.dtype not in ("float64", "float32") or len(shape) != 2 or shape[1] != 3 or not 1 <= shape[0] <= MAX_BATCH:
+            raise ValueError(f"poses must be float64 (N, 3) with 1 <= N <= {MAX_BATCH}, got {self.poses.dtype} {shape}")
         return self
 
 

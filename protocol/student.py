@@ -5,11 +5,12 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Image, Message, NDArray
+from protocol.limits import MAX_BATCH
 
 
 class StudentActRequest(Message):
     local_maps: Image = Field(description="uint8 RGB (N, S, S, 3) egocentric local maps, heading up")
-    safe: NDArray = Field(description="bool (N, 13) safe mask, robot frame")
+    safe: NDArray = Field(description=f"bool (N, 13) safe mask, robot frame; N <= {MAX_BATCH}")
 
 
 class StudentActReply(Message):

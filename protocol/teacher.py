@@ -5,14 +5,16 @@ from __future__ import annotations
 from pydantic import Field, model_validator
 
 from protocol.common import Image, Message, NDArray
+from protocol.limits import MAX_BATCH, MAX_TEACHER_PAIRS
 
 
 class RanksRequest(Message):
     """States as 600-dim FPV embeddings, or first-person images (the teacher embeds them)."""
 
-    states: NDArray | None = Field(None, description="float32 (N, 600) FPV RRE")
+    states: NDArray | None = Field(None, description=f"float32 (N, 600) FPV RRE; N <= {MAX_BATCH}, and N x the teacher's "
+                                                      f"centres <= {MAX_TEACHER_PAIRS}")
     images: Image | None = Field(None, description="uint8 RGB (N, H, W, 3) first-person images")
-    safe: NDArray = Field(description="bool (N, 13) safe mask, robot frame")
+    safe: NDArray = Field(description=f"bool (N, 13) safe mask, robot frame; N <= {MAX_BATCH}")
 
     @model_validator(mode="after")
     def _one_input(self) -> "RanksRequest":

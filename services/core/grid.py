@@ -109,6 +109,24 @@ def occupancy_at(ws: Workspace, x, y) -> np.ndarray:
     return out
 
 
+def first_outside(ws: Workspace, poses, margin_m: float) -> tuple[int, str, str] | None:
+    """The first of ``poses`` (N, 2 or 3: x m, y m[, psi deg], world frame) that lies more than
+    ``margin_m`` outside the grid's extent (origin to origin + shape x resolution), as ``(index,
+    "x" | "y", a sentence)``; None when every pose lies within. NaN counts as outside."""
+    p = np.asarray(poses, dtype=np.float64).reshape(len(poses), -1)[:, :2]
+    ox, oy = ws.origin
+    h, w = ws.shape
+    lo = np.array([ox - margin_m, oy - margin_m])
+    hi = np.array([ox + w * ws.resolution + margin_m, oy + h * ws.resolution + margin_m])
+    bad = ~((p >= lo) & (p <= hi))
+    if not bad.any():
+        return None
+    i, j = (int(v) for v in np.argwhere(bad)[0])
+    axis = "xy"[j]
+    return i, axis, (f"pose {i} has {axis} = {p[i, j]:g} m, outside {ws.name!r} ({axis} from {lo[j]:g} to {hi[j]:g} m: "
+                     f"its grid and a margin of {margin_m:g} m)")
+
+
 def geometry_only(name: str, occupancy: np.ndarray, goal: tuple[float, float], origin: tuple[float, float],
                   resolution: float = RESOLUTION_M, start_distance: tuple[float, float] = (1.0, 8.0),
                   kind: str = "builtin", source: str = "") -> Workspace:

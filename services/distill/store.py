@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.limits import MAX_ARTEFACT_BYTES, MAX_KD_SAMPLES
+from services.core import npz
 from services.core.atomic import write_atomic
 
 FORMAT = "lmd-pgn/kd/1"
@@ -77,6 +79,13 @@ class KdStore:
 
     @classmethod
     def load(cls, path: str | Path, workspace: str) -> "KdStore":
+        try:
+            heads = npz.shapes(path)
+        except npz.NpzHeaderError:
+            raise StoreError(f"{path} is not a distillation data set (not an .npz archive)") from None
+        if npz.rows(heads, "step") > MAX_KD_SAMPLES or npz.nbytes(heads) > MAX_ARTEFACT_BYTES:
+            raise StoreError(f"{path} claims {npz.rows(heads, 'step')} samples and {npz.nbytes(heads)} bytes, over the limits "
+                             f"of {MAX_KD_SAMPLES} samples and {MAX_ARTEFACT_BYTES} bytes")
         try:
             with np.load(path, allow_pickle=False) as z:
                 head = json.loads(str(z["header"]))

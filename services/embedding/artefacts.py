@@ -23,6 +23,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from protocol.limits import (
+    MAX_ARTEFACT_BYTES,
+    MAX_MODEL_CLASSES,
+    MAX_MODEL_INPUT_SIDE,
+    MAX_MODEL_WIDTH,
+)
 from protocol.version import SCHEMA_VERSION
 from services.core.atomic import write_atomic
 from services.core.rre import rre
@@ -77,6 +83,8 @@ def load_artefact(path, expected_workspace: str, expected_kind: str | None = Non
     path = Path(path)
     if not path.is_file():
         raise ArtefactError(f"model file {path} does not exist: train it first (train_fpv / train_lmd)")
+    if path.stat().st_size > MAX_ARTEFACT_BYTES:
+        raise ArtefactError(f"model file {path} is {path.stat().st_size} bytes, over the limit of {MAX_ARTEFACT_BYTES}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for a damaged file
@@ -96,6 +104,7 @@ def load_artefact(path, expected_workspace: str, expected_kind: str | None = Non
                             f"not {expected_workspace!r}")
     if expected_kind is not None and meta["kind"] != expected_kind:
         raise ArtefactError(f"model file {path} is a {meta['kind']!r} classifier, not {expected_kind!r}")
+    _check_sizes(path, meta)
     try:
         model = nets.build(meta["backbone"], int(meta["n_classes"]), int(meta["input_size"]),
                            meta["kind"], **dict(meta.get("net_kwargs") or {}))
@@ -107,6 +116,16 @@ def load_artefact(path, expected_workspace: str, expected_kind: str | None = Non
     if meta["kind"] == "lmd":
         model.lmd_region = ReferenceRegion.from_dict(meta.get("lmd_region") or {})  # type: ignore[attr-defined]
     return Artefact(model, meta, path)
+
+
+def _check_sizes(path: Path, meta: dict) -> None:
+    """Refuse metadata whose sizes would make the network huge, before it is built."""
+    kw = meta.get("net_kwargs") or {}
+    for what, value, limit in (("input_size", meta["input_size"], MAX_MODEL_INPUT_SIDE),
+                               ("n_classes", meta["n_classes"], MAX_MODEL_CLASSES),
+                               ("width", kw.get("width", 1) if isinstance(kw, dict) else 1, MAX_MODEL_WIDTH)):
+        if not isinstance(value, int) or not 1 <= value <= limit:
+            raise ArtefactError(f"model file {path} claims {what} {value!r}, outside 1..{limit}")
 
 
 def _resize(images: np.ndarray, size: int, interpolation: int) -> np.ndarray:

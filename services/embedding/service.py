@@ -8,6 +8,7 @@ or unusable artefact is answered ``not_ready`` with the command that makes it. W
 from __future__ import annotations
 
 import logging
+import struct
 from pathlib import Path
 
 import cv2
@@ -21,6 +22,12 @@ from protocol.embedding import (
     LmdEmbedReply,
     LmdEmbedRequest,
 )
+from protocol.limits import (
+    MAX_BATCH,
+    MAX_FPV_EMBED_PIXELS,
+    MAX_IMAGE_SIDE,
+    MAX_LMD_EMBED_PIXELS,
+)
 from services.core.reloading import FileCache
 from services.embedding import artefacts
 from services.mesh.config import MeshConfig, open_session
@@ -28,7 +35,36 @@ from services.mesh.runtime import Service, ServiceError, wait_for_signal
 
 log = logging.getLogger("lmdpgn.embedding")
 
-MAX_BATCH = 4096
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+"""the first 8 bytes of every PNG file"""
+
+
+def image_count(img: Image, field: str) -> int:
+    """How many images a wire Image holds, from the PNG header (IHDR) or the array's shape alone,
+    before anything is decoded or copied; refused when a side is over ``MAX_IMAGE_SIDE`` (a
+    764 KiB PNG of 16384 x 16384 decodes to 2.5 GB) or there are more than ``MAX_BATCH``."""
+    if img.format == "png":
+        png, where = img.png, f"{field}.png"
+        if not png.startswith(PNG_SIGNATURE):
+            raise ServiceError("bad_request", f"png is not a PNG file ({len(png)} bytes, without the PNG signature)", where)
+        if len(png) < 24 or png[12:16] != b"IHDR":
+            raise ServiceError("bad_request", "png has no IHDR header after its signature", where)
+        n, (w, h) = 1, struct.unpack(">II", png[16:24])
+    else:
+        shape, where = img.array.shape, f"{field}.array.shape"
+        n, h, w = (1, *shape[:2]) if len(shape) == 3 else shape[:3]
+    if max(w, h) > MAX_IMAGE_SIDE:
+        raise ServiceError("bad_request", f"an image of {w} x {h} pixels is over the limit of {MAX_IMAGE_SIDE} pixels a side", where)
+    if not 1 <= n <= MAX_BATCH:
+        raise ServiceError("bad_request", f"need 1..{MAX_BATCH} images, got {n}", where)
+    return n
+
+
+def check_cost(n: int, side: int, budget: int, what: str, field: str) -> None:
+    """Refuse ``n`` images for a classifier of input ``side`` px when n x side^2 is over ``budget``."""
+    if n * side * side > budget:
+        raise ServiceError("bad_request", f"{n} {what} at this model's input of {side} x {side} px are over the limit of "
+                           f"{budget} input pixels per request: send at most {budget // (side * side)} at a time", field)
 
 
 def image_batch(img: Image, field: str) -> np.ndarray:
@@ -66,13 +102,17 @@ class Embedder:
         return art
 
     def fpv(self, req: FpvEmbedRequest, workspace: str) -> FpvEmbedReply:
+        n = image_count(req.images, "images")  # a client's mistake is named before a missing model
         art = self.artefact(workspace, "fpv")
+        check_cost(n, art.model.input_size, MAX_FPV_EMBED_PIXELS, "first-person images", "images")
         k = req.k or int(art.meta["rre_k"])
         rre, top1 = artefacts.embed_fpv(art.model, image_batch(req.images, "images"), k)
         return FpvEmbedReply(rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k, model=art.meta.get("run_name"))
 
     def lmd(self, req: LmdEmbedRequest, workspace: str) -> LmdEmbedReply:
+        n = image_count(req.maps, "maps")
         art = self.artefact(workspace, "lmd")
+        check_cost(n, art.model.input_size, MAX_LMD_EMBED_PIXELS, "local maps", "maps")
         k = req.k or int(art.meta["rre_k"])
         phi, rre, top1 = artefacts.embed_lmd(art.model, image_batch(req.maps, "maps"), k)
         return LmdEmbedReply(phi_deg=[float(p) for p in phi], rre=NDArray.of(rre.astype(np.float32)), top1=top1.tolist(), k=k,

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol import keys
+from protocol import keys, limits
 from protocol.common import NDArray
 from protocol.evaluate import ScoreReply, ScoreRequest
 from protocol.sim import InfoRequest
@@ -38,10 +38,10 @@ from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, a
 
 log = logging.getLogger("lmdpgn.evaluate")
 
-MAX_EPISODES = 1024
+MAX_EPISODES = limits.MAX_EPISODES
 """episodes per request: the simulator starts at most this many in one reset, and one reset is
-what makes the starts the same for every planner"""
-MAX_EPISODE_STEPS = 1024 * 50
+what makes the starts the same for every planner (the schema says it too)"""
+MAX_EPISODE_STEPS = limits.MAX_EVAL_EPISODE_STEPS
 """episodes x step_limit per request (1024 episodes of the paper's 50 steps)"""
 PICTURE_EPISODES = 4
 """episodes drawn in the picture (the first ones, side by side)"""

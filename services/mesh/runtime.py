@@ -21,6 +21,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
 import zenoh
@@ -148,6 +149,7 @@ class Service:
         self._channel_size = channel_size
         self._queryables: list[zenoh.Queryable] = []
         self._threads: list[threading.Thread] = []
+        self._pools: list[ThreadPoolExecutor] = []
         self._publishers: list[zenoh.Publisher] = []
         self._endpoints: list[str] = []
         self._closed = False
@@ -156,32 +158,56 @@ class Service:
         log.info("%s/%s up", self.service, self.instance)
 
     # -- serving -------------------------------------------------------------------------
-    def serve(self, endpoint: Endpoint, handler: Callable[..., BaseModel], key_expr: str | None = None, **fixed: str) -> str:
+    def serve(self, endpoint: Endpoint, handler: Callable[..., BaseModel], key_expr: str | None = None, workers: int = 1,
+              **fixed: str) -> str:
         """Answer ``endpoint`` queries with ``handler(request, **key_params)``.
 
         ``key_expr`` defaults to the endpoint's pattern with ``fixed`` parameters filled in and
         ``*`` for the rest; the handler receives every parameter parsed from the query's key.
+        ``workers`` > 1 answers up to that many of the endpoint's queries at once (a thread pool
+        fed by the endpoint's receiving thread, which waits while all are busy), for a handler that
+        may wait on another service: one query's wait then does not hold up the next (issue 10).
         """
         if endpoint.kind != "query" or endpoint.request is None:
             raise ValueError(f"{endpoint.template} is not a query endpoint")
         ke = key_expr or endpoint.pattern(self.prefix, **fixed)
         queryable = self.session.declare_queryable(ke, zenoh.handlers.FifoChannel(self._channel_size), complete=True)
-        worker = threading.Thread(target=self._work, args=(queryable, endpoint, handler), name=f"serve:{ke}", daemon=True)
+        pool = None
+        if workers > 1:
+            pool = ThreadPoolExecutor(workers, thread_name_prefix=f"serve:{ke}")
+            self._pools.append(pool)
+        worker = threading.Thread(target=self._work, args=(queryable, endpoint, handler, pool, workers),
+                                  name=f"serve:{ke}", daemon=True)
         self._queryables.append(queryable)
         self._threads.append(worker)
         self._endpoints.append(ke)
         worker.start()
         return ke
 
-    def _work(self, queryable: zenoh.Queryable, endpoint: Endpoint, handler: Callable[..., BaseModel]) -> None:
+    def _work(self, queryable: zenoh.Queryable, endpoint: Endpoint, handler: Callable[..., BaseModel],
+              pool: ThreadPoolExecutor | None = None, workers: int = 1) -> None:
         # Iterate rather than call queryable.recv(): a blocked recv() holds a borrow on the
         # queryable and makes undeclare() fail ("Already borrowed"); the iteration ends when
         # the queryable is undeclared.
-        for query in queryable:
+        free = threading.BoundedSemaphore(workers)  # queries wait in Zenoh's channel, not in the pool
+
+        def answer(query: zenoh.Query) -> None:
             try:
                 self._answer(query, endpoint, handler)
             finally:
                 query.drop()
+                free.release()
+
+        for query in queryable:
+            free.acquire()
+            if pool is None:
+                answer(query)
+            else:
+                try:
+                    pool.submit(answer, query)
+                except RuntimeError:  # the service is closing
+                    query.drop()
+                    free.release()
 
     def _answer(self, query: zenoh.Query, endpoint: Endpoint, handler: Callable[..., BaseModel]) -> None:
         key = str(query.key_expr)
@@ -249,6 +275,8 @@ class Service:
                 log.debug("publisher already gone", exc_info=True)
         for t in self._threads:
             t.join(timeout=5.0)
+        for pool in self._pools:
+            pool.shutdown(wait=False, cancel_futures=True)
         self.session.close()
         log.info("%s/%s down", self.service, self.instance)
 

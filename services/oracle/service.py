@@ -13,6 +13,7 @@ import threading
 import numpy as np
 
 from protocol import keys
+from protocol.limits import POSE_MARGIN_M
 from protocol.oracle import (
     BestActionReply,
     BestActionRequest,
@@ -23,7 +24,7 @@ from protocol.oracle import (
 )
 from protocol.sim import InfoRequest
 from services.core import geodesic
-from services.core.grid import Workspace, from_info
+from services.core.grid import Workspace, first_outside, from_info
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import (
     NoReply,
@@ -37,11 +38,22 @@ from services.oracle import planner
 
 log = logging.getLogger("lmdpgn.oracle")
 
+WORKERS = 4
+"""requests each oracle endpoint answers at once"""
 
-def _poses(items) -> np.ndarray:
-    p = np.array([[q.x, q.y, q.psi] for q in items], dtype=np.float64)
+
+def _poses(ws: Workspace, items, field: str, part: str = "") -> np.ndarray:
+    """(N, 3) world-frame poses of wire ``Pose`` items, refused (``bad_request`` naming e.g.
+    ``poses.3.x``) when one lies farther than ``POSE_MARGIN_M`` outside the workspace: its cost
+    is then checked before any work (4,096 poses at 1e300 took 15 s and 3.3 GB). ``part``: the
+    pose's name inside each item (``transitions.3.before.x``)."""
+    p = np.array([[q.x, q.y, q.psi] for q in items], dtype=np.float64).reshape(-1, 3)
     if not np.isfinite(p).all():
-        raise ServiceError("bad_request", "poses must be finite numbers", "poses")
+        raise ServiceError("bad_request", "poses must be finite numbers", field)
+    out = first_outside(ws, p, POSE_MARGIN_M)
+    if out is not None:
+        i, axis, sentence = out
+        raise ServiceError("bad_request", sentence, ".".join(filter(None, (field, str(i), part, axis))))
     return p
 
 
@@ -50,24 +62,37 @@ def _opt(d: np.ndarray) -> list[float | None]:
 
 
 class Oracle:
+    """The oracle's handlers. Each workspace is learnt once, under a lock of its own: a simulator
+    that does not answer ``info`` for one workspace holds up requests for that workspace alone
+    (issue 10: one global lock made every oracle endpoint wait 10 s)."""
+
     def __init__(self, session, prefix: str | None, cache_dir: str | None = "data/geodesic"):
         self.session = session
         self.prefix = prefix
         self.cache_dir = cache_dir
         self.known: dict[str, tuple[Workspace, np.ndarray]] = {}
-        self.lock = threading.Lock()
+        self._learning: dict[str, threading.Lock] = {}
+        self._guard = threading.Lock()
+        """guards ``_learning`` alone: held for a dictionary look-up, never across a wait"""
         self.on_new_workspace = lambda name: None
 
     def _get(self, workspace: str) -> tuple[Workspace, np.ndarray]:
-        with self.lock:
-            hit = self.known.get(workspace)
+        hit = self.known.get(workspace)
+        if hit is not None:
+            return hit
+        with self._guard:
+            lock = self._learning.setdefault(workspace, threading.Lock())
+        with lock:
+            hit = self.known.get(workspace)  # learnt while this request waited for the lock
             if hit is not None:
                 return hit
             try:
                 info = ask(self.session, keys.SIM_INFO, InfoRequest(), timeout=10.0, prefix=self.prefix, workspace=workspace)
             except NoReply:
+                self._forget(workspace)
                 raise ServiceError("not_ready", f"the oracle needs the simulator for {workspace!r}, and none answered; start `lmdpgn serve sim --workspace {workspace}`") from None
             except RemoteError as exc:
+                self._forget(workspace)
                 raise ServiceError("not_found", f"simulator: {exc.error.message}") from None
             ws = from_info(info)
             field = geodesic.distance_field(ws, cache_dir=self.cache_dir)
@@ -76,21 +101,26 @@ class Oracle:
             log.info("oracle ready for %s", workspace)
             return ws, field
 
+    def _forget(self, workspace: str) -> None:
+        # a workspace nobody serves keeps no lock (names from the wire would pile up)
+        with self._guard:
+            self._learning.pop(workspace, None)
+
     def distance(self, req: DistanceRequest, workspace: str) -> DistanceReply:
         ws, field = self._get(workspace)
-        return DistanceReply(distances_m=_opt(planner.distances(ws, field, _poses(req.poses))))
+        return DistanceReply(distances_m=_opt(planner.distances(ws, field, _poses(ws, req.poses, "poses"))))
 
     def reward(self, req: RewardRequest, workspace: str) -> RewardReply:
         ws, field = self._get(workspace)
-        before = _poses([t.before for t in req.transitions])
-        after = _poses([t.after for t in req.transitions])
+        before = _poses(ws, [t.before for t in req.transitions], "transitions", "before")
+        after = _poses(ws, [t.after for t in req.transitions], "transitions", "after")
         r = planner.reward(ws, field, before, after)
         return RewardReply(rewards_m=[float(v) if np.isfinite(v) else 0.0 for v in r],
                            distances_m=_opt(planner.distances(ws, field, after)))
 
     def best_action(self, req: BestActionRequest, workspace: str) -> BestActionReply:
         ws, field = self._get(workspace)
-        p = _poses(req.poses)
+        p = _poses(ws, req.poses, "poses")
         # seeded by the poses, so the same question gets the same answer
         rng = np.random.default_rng(np.frombuffer(np.round(p, 6).tobytes(), dtype=np.uint32))
         acts = planner.best_actions(ws, field, p, rng)
@@ -100,9 +130,11 @@ class Oracle:
 def serve_oracle(svc: Service, oracle: Oracle) -> None:
     """Declare the oracle's endpoints (every workspace) on ``svc``."""
     oracle.on_new_workspace = lambda name: svc.workspaces.append(name)
-    svc.serve(keys.ORACLE_DISTANCE, oracle.distance)
-    svc.serve(keys.ORACLE_REWARD, oracle.reward)
-    svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action)
+    # several workers per endpoint: a request that waits for the simulator to describe a new
+    # workspace must not hold up the same endpoint's requests for the workspaces already learnt
+    svc.serve(keys.ORACLE_DISTANCE, oracle.distance, workers=WORKERS)
+    svc.serve(keys.ORACLE_REWARD, oracle.reward, workers=WORKERS)
+    svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action, workers=WORKERS)
 
 
 def main(cfg: MeshConfig) -> int:

@@ -14,6 +14,7 @@ from protocol import keys
 from protocol.actions import STEP_M
 from protocol.codec import encode
 from protocol.common import Image, NDArray, Pose
+from protocol.limits import MAX_ABS_PSI_DEG, MAX_IMAGE_BATCH_BYTES, POSE_MARGIN_M
 from protocol.sim import (
     EpisodeState,
     InfoReply,
@@ -27,7 +28,7 @@ from protocol.sim import (
     StepRequest,
 )
 from services.core import geodesic, motion
-from services.core.grid import ROBOT_RADIUS_M, Workspace
+from services.core.grid import ROBOT_RADIUS_M, Workspace, first_outside
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
 from services.sim import episodes, localmap, render
@@ -43,8 +44,9 @@ LOCAL_MAP_RADIUS_M = 2.5
 
 @dataclass
 class Hosted:
-    """One workspace hosted by this process, with its episodes. ``lock`` serialises the
-    handlers of one workspace (episode table and render scratch buffers are not thread-safe)."""
+    """One workspace hosted by this process, with its episodes. ``lock`` guards the episode
+    table alone (it is not thread-safe); rendering needs no lock (scratch buffers are per thread),
+    so that a big render or the images of a big reset never hold up a step (issue 10)."""
 
     ws: Workspace
     field: np.ndarray
@@ -72,23 +74,60 @@ def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: 
     return Image(format="raw", array=NDArray.of(arr))
 
 
-def observe(h: Hosted, name: str, eps: list[episodes.Episode], results, spec: ObserveSpec, noise_seed: list[int]) -> Observations:
+def snapshot(eps: list[episodes.Episode], results) -> tuple[np.ndarray, list[tuple]]:
+    """Poses (N, 3) and each episode's progress, copied under the table's lock so that safe
+    masks, states and images can be made after it is released. ``results``: a step's (they carry
+    the bumper), or None after a reset."""
     poses = np.stack([e.pose for e in eps])
-    # a step already reports the safe mask at the new pose; only a reset needs it computed
-    safe = np.array([r.safe for r in results]) if results is not None else motion.safe_mask(h.ws, poses)
+    rows = [(e.id, e.steps, bool(results[j].collided) if results is not None else False, e.done, e.success,
+             e.path_length_m, e.collisions) for j, e in enumerate(eps)]
+    return poses, rows
+
+
+def states_of(poses: np.ndarray, rows: list[tuple], safe: np.ndarray) -> list[EpisodeState]:
+    """Wire states of a snapshot, with the safe mask (N, 13) at each pose."""
+    return [EpisodeState(episode=eid, step=steps, pose=Pose(x=float(p[0]), y=float(p[1]), psi=float(p[2])),
+                         safe=m.tolist(), collided=collided, done=done, success=success, path_length_m=length,
+                         collisions=collisions)
+            for p, m, (eid, steps, collided, done, success, length, collisions) in zip(poses, safe, rows)]
+
+
+def observe(h: Hosted, name: str, poses: np.ndarray, states: list[EpisodeState], spec: ObserveSpec,
+            noise_seed: list[int]) -> Observations:
+    """The observations of a snapshot: its states and their images (rendered without the lock)."""
     rng = np.random.default_rng(noise_seed)
-    states = []
-    for j, e in enumerate(eps):
-        collided = bool(results[j].collided) if results is not None else False
-        states.append(EpisodeState(episode=e.id, step=e.steps, pose=Pose(x=float(e.pose[0]), y=float(e.pose[1]), psi=float(e.pose[2])),
-                                   safe=safe[j].tolist(), collided=collided, done=e.done, success=e.success,
-                                   path_length_m=e.path_length_m, collisions=e.collisions))
     return Observations(
         workspace=name,
         states=states,
         fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
         local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
     )
+
+
+def check_images(spec: ObserveSpec, n: int, field: str) -> None:
+    """Refuse a batch whose images of one kind would exceed ``MAX_IMAGE_BATCH_BYTES`` (the reply
+    must fit a message), before anything is rendered or moved."""
+    for kind, on, side, name in (("first-person images", spec.fpv, spec.fpv_size, "fpv_size"),
+                                 ("local maps", spec.local_map, spec.local_map_size, "local_map_size")):
+        size = n * side * side * 3
+        if on and size > MAX_IMAGE_BATCH_BYTES:
+            most = MAX_IMAGE_BATCH_BYTES // (side * side * 3)
+            raise ServiceError("bad_request", f"{n} {kind} of {side} x {side} px are {size} bytes, over the limit of "
+                               f"{MAX_IMAGE_BATCH_BYTES} bytes per reply: ask for at most {most} at observe.{name} = {side}, "
+                               "or smaller images", field)
+
+
+def check_within(ws: Workspace, poses: np.ndarray, field: str) -> None:
+    """Refuse poses far outside the workspace (``POSE_MARGIN_M``) or with a huge heading."""
+    out = first_outside(ws, poses, POSE_MARGIN_M)
+    if out is not None:
+        i, axis, sentence = out
+        raise ServiceError("bad_request", sentence, f"{field}.{i}.{axis}")
+    psi = np.abs(poses[:, 2])
+    if (psi > MAX_ABS_PSI_DEG).any():
+        i = int(np.argmax(psi > MAX_ABS_PSI_DEG))
+        raise ServiceError("bad_request", f"pose {i} has psi = {poses[i, 2]:g} degrees, beyond +-{MAX_ABS_PSI_DEG:g}",
+                           f"{field}.{i}.psi")
 
 
 def check_png(spec: ObserveSpec, n: int) -> None:
@@ -129,7 +168,10 @@ class Simulator:
     def reset(self, req: ResetRequest, workspace: str) -> Observations:
         h = self._get(workspace)
         check_png(req.observe, req.count)
+        check_images(req.observe, req.count, "count")
         start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
+        if start is not None:
+            check_within(h.ws, start, "starts")
         with h.lock:
             try:
                 eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag)
@@ -139,22 +181,28 @@ class Simulator:
                 raise _episode_error(exc) from None
             except ValueError as exc:  # an empty start-distance range
                 raise ServiceError("bad_request", str(exc)) from None
-            obs = observe(h, workspace, eps, None, req.observe, [req.seed, 0, 1])
-        self._publish(h, workspace, eps)
-        return obs
+            poses, rows = snapshot(eps, None)
+        # masks and images depend on the poses alone: made after the lock, so that steps go on
+        states = states_of(poses, rows, motion.safe_mask(h.ws, poses))
+        self._publish(h, workspace, states)
+        return observe(h, workspace, poses, states, req.observe, [req.seed, 0, 1])
 
     def step(self, req: StepRequest, workspace: str) -> Observations:
         h = self._get(workspace)
         check_png(req.observe, len(req.episodes))
+        check_images(req.observe, len(req.episodes), "episodes")
         with h.lock:
             try:
                 results = h.table.step(req.episodes, req.actions)
             except episodes.EpisodeError as exc:
                 raise _episode_error(exc) from None
             eps = [h.table.get(i) for i in req.episodes]
-            obs = observe(h, workspace, eps, results, req.observe, [eps[0].seed, eps[0].index, eps[0].steps, 2])
-        self._publish(h, workspace, eps)
-        return obs
+            poses, rows = snapshot(eps, results)
+            noise_seed = [eps[0].seed, eps[0].index, eps[0].steps, 2]
+        # a step already reports the safe mask at the new pose
+        states = states_of(poses, rows, np.array([r.safe for r in results]))
+        self._publish(h, workspace, states)
+        return observe(h, workspace, poses, states, req.observe, noise_seed)
 
     def render(self, req: RenderRequest, workspace: str) -> RenderReply:
         h = self._get(workspace)
@@ -163,22 +211,24 @@ class Simulator:
             raise ServiceError("bad_request", "poses must be finite", "poses")
         spec = req.observe
         check_png(spec, poses.shape[0])
+        check_images(spec, poses.shape[0], "poses")
+        check_within(h.ws, poses, "poses")
         rng = np.random.default_rng([req.seed, 3])
-        with h.lock:
-            return RenderReply(
-                fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
-                local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
-                safe=NDArray.of(motion.safe_mask(h.ws, poses)),
-            )
+        # no lock: rendering touches no episode, and its scratch buffers are per thread
+        return RenderReply(
+            fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
+            local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
+            safe=NDArray.of(motion.safe_mask(h.ws, poses)),
+        )
 
-    def _publish(self, h: Hosted, workspace: str, eps: list[episodes.Episode]) -> None:
+    def _publish(self, h: Hosted, workspace: str, states: list[EpisodeState]) -> None:
         pub = h.publisher
         if pub is None or not pub.matching_status.matching:  # nobody listens: skip the encoding
             return
-        for e in eps:
-            msg = PoseUpdate(workspace=workspace, episode=e.id, step=e.steps,
-                             pose=Pose(x=float(e.pose[0]), y=float(e.pose[1]), psi=float(e.pose[2])), done=e.done, success=e.success)
-            pub.session_put(keys.SIM_POSE.key(pub.prefix, workspace=workspace, episode=e.id), encode(msg))
+        for st in states:
+            msg = PoseUpdate(workspace=workspace, episode=st.episode, step=st.step, pose=st.pose, done=st.done,
+                             success=st.success)
+            pub.session_put(keys.SIM_POSE.key(pub.prefix, workspace=workspace, episode=st.episode), encode(msg))
 
 
 class _PosePublisher:

@@ -18,17 +18,22 @@ from protocol import keys
 from protocol.actions import NUM_ACTIONS, canonical_to_robot_actions
 from protocol.common import NDArray
 from protocol.embedding import LmdEmbedRequest
+from protocol.limits import MAX_BATCH
 from protocol.student import StudentActReply, StudentActRequest
 from services.core.reloading import FileCache
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+from services.mesh.runtime import (
+    NoReply,
+    RemoteError,
+    Service,
+    ServiceError,
+    ask,
+    wait_for_signal,
+)
 from services.student.mlp import act, canonical_probs
 from services.student.train import StudentError, load_student, student_path
 
 log = logging.getLogger("lmdpgn.student")
-
-MAX_BATCH = 4096
-
 
 class Student:
     def __init__(self, session, name: str, data_dir: str | Path = "data", prefix: str | None = None):

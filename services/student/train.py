@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from protocol.limits import MAX_ARTEFACT_BYTES, MAX_STUDENT_INPUT
 from services.core.atomic import write_atomic
 from services.student.mlp import build_mlp, kl_loss
 
@@ -155,10 +156,14 @@ class StudentError(Exception):
 
 def load_student(path: str | Path, workspace: str) -> tuple[torch.nn.Module, dict]:
     try:
+        if Path(path).stat().st_size > MAX_ARTEFACT_BYTES:
+            raise StudentError(f"{Path(path).name} is over the limit of {MAX_ARTEFACT_BYTES} bytes")
         blob = torch.load(path, map_location="cpu", weights_only=True)
         meta = blob["meta"]
         if meta.get("format") != FORMAT or meta.get("workspace") != workspace:
             raise StudentError(f"{Path(path).name} is {meta.get('format')!r} of {meta.get('workspace')!r}, not a student of {workspace!r}")
+        if not isinstance(meta["d_in"], int) or not 1 <= meta["d_in"] <= MAX_STUDENT_INPUT:
+            raise StudentError(f"{Path(path).name} claims an input of {meta['d_in']!r}, outside 1..{MAX_STUDENT_INPUT}")
         model = build_mlp(int(meta["d_in"]))
         model.load_state_dict(blob["state_dict"])
     except FileNotFoundError:

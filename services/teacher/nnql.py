@@ -29,6 +29,8 @@ import numpy as np
 import torch
 
 from protocol.actions import NUM_ACTIONS
+from protocol.limits import MAX_ARTEFACT_BYTES, MAX_TEACHER_CENTRES
+from services.core import npz
 from services.core.atomic import write_atomic
 from services.teacher.ranks import best_safe_action
 
@@ -422,6 +424,10 @@ class NNQL:
         """Read a table written by save; returns it and its meta. Raises NNQLError for a missing,
         corrupt or foreign file."""
         try:
+            heads = npz.shapes(path)
+            if npz.nbytes(heads) > MAX_ARTEFACT_BYTES or npz.rows(heads, "centres") > MAX_TEACHER_CENTRES:
+                raise NNQLError(f"{path} claims {npz.rows(heads, 'centres')} centres and {npz.nbytes(heads)} bytes, over the "
+                                f"limits of {MAX_TEACHER_CENTRES} centres and {MAX_ARTEFACT_BYTES} bytes")
             z = np.load(path, allow_pickle=False)
             if not isinstance(z, np.lib.npyio.NpzFile):
                 raise NNQLError(f"{path} is not a teacher table (not an .npz archive)")

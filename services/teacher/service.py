@@ -18,19 +18,23 @@ from protocol import keys
 from protocol.actions import NUM_ACTIONS
 from protocol.common import NDArray
 from protocol.embedding import FpvEmbedRequest
+from protocol.limits import MAX_BATCH, MAX_TEACHER_PAIRS
 from protocol.teacher import ActReply, ActRequest, RanksReply, RanksRequest
 from services.core.reloading import FileCache
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+from services.mesh.runtime import (
+    NoReply,
+    RemoteError,
+    Service,
+    ServiceError,
+    ask,
+    wait_for_signal,
+)
 from services.teacher.nnql import NNQL, NNQLError
 from services.teacher.ranks import best_safe_action, rank_targets, safe_ranks
 from services.teacher.train import teacher_path
 
 log = logging.getLogger("lmdpgn.teacher")
-
-MAX_BATCH = 4096
-"""states per request"""
-
 
 class Teacher:
     def __init__(self, session, data_dir: str | Path = "data", prefix: str | None = None):
@@ -62,6 +66,10 @@ class Teacher:
             raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
                                f"got {req.safe.dtype} {req.safe.shape}", "safe")
         n = safe.shape[0]
+        if n * nnql.n_centres > MAX_TEACHER_PAIRS:  # every state is compared with every centre
+            raise ServiceError("bad_request", f"{n} states against this teacher's {nnql.n_centres} centres are over the limit of "
+                               f"{MAX_TEACHER_PAIRS} state-centre pairs per request: send at most "
+                               f"{MAX_TEACHER_PAIRS // nnql.n_centres} states at a time", "safe")
         if req.states is not None:
             x = req.states.to_numpy()
             if req.states.dtype not in ("float32", "float64") or x.shape != (n, nnql.config.dim):

@@ -198,8 +198,10 @@ def _sim_requests(mesh) -> int:
 def test_a_request_over_the_cost_limit_is_bad_request_before_any_work(mesh, episodes, step_limit, field):
     before = _sim_requests(mesh)
     t0 = time.monotonic()
+    # built unchecked, as a client in another language may send it: the service must refuse it
+    request = ScoreRequest.model_construct(planner="oracle", episodes=episodes, step_limit=step_limit)
     with pytest.raises(RemoteError) as info:
-        score(mesh, planner="oracle", episodes=episodes, step_limit=step_limit)
+        ask(mesh.session, keys.EVAL_SCORE, request, timeout=30.0, prefix=mesh.prefix, workspace=WS)
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, field), info.value.error.message
     assert time.monotonic() - t0 < 2.0
     assert _sim_requests(mesh) == before + 1  # the health question just asked, no reset

@@ -56,6 +56,10 @@ def strategy_for(tp) -> st.SearchStrategy:
             lo = next((getattr(c, "ge") for m in meta for c in getattr(m, "metadata", []) if hasattr(c, "ge")), 0)
             hi = next((getattr(c, "le") for m in meta for c in getattr(m, "metadata", []) if hasattr(c, "le")), 1000)
             return st.integers(lo, hi)
+        if base is float:  # a bounded number (a pose's coordinates, protocol/limits.py)
+            lo = next((getattr(c, "ge") for m in meta for c in getattr(m, "metadata", [m]) if hasattr(c, "ge")), -1e9)
+            hi = next((getattr(c, "le") for m in meta for c in getattr(m, "metadata", [m]) if hasattr(c, "le")), 1e9)
+            return st.floats(lo, hi, allow_nan=False, allow_infinity=False, width=64)
         if base is str:
             return _NAME
         return strategy_for(base)
@@ -92,7 +96,7 @@ def model_strategy(model: type[BaseModel]) -> st.SearchStrategy:
             lo = lo or 0
             fields[name] = st.lists(strategy_for(typing.get_args(tp)[0]), min_size=lo, max_size=min(hi or lo + 3, lo + 3))
             continue
-        if info.metadata and tp in (int, str):
+        if info.metadata and tp in (int, str, float):
             tp = typing.Annotated[tp, pydantic.Field(), *info.metadata]
         fields[name] = strategy_for(tp)
 
