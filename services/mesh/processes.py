@@ -103,9 +103,15 @@ def _foreign_router(cfg: MeshConfig) -> bool:
     busy = tcp_ports_in_use(cfg.listen or cfg.connect or [cfg.default_endpoint()])
     if not busy:
         return False
+    import zenoh
+
+    from services.mesh.config import zenoh_config
+
+    conf = zenoh_config(cfg)
+    conf.insert_json5("transport/unicast/open_timeout", "1500")  # a Zenoh router answers in ms; the default waits 10 s
     try:
-        open_session(cfg).close()
-    except MeshUnreachable:
+        zenoh.open(conf).close()
+    except zenoh.ZError:
         raise MeshUnreachable(f"cannot start the mesh's router on {', '.join(busy)}: another program, not a Zenoh router, "
                               "listens there; stop it, or give `lmdpgn up` another port with --connect tcp/127.0.0.1:PORT") from None
     return True

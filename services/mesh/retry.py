@@ -92,7 +92,7 @@ def on_lost(exc: Exception, attempt: int, what: str = "a service", backoff: tupl
         raise ServiceLost(what, sum(backoff) if waited_s is None else waited_s, exc) from None
     wait = backoff[attempt - 1]
     if attempt == 1:
-        log.warning("lost %s (%s); waiting for it to come back (bounded back-off, %.0f s at most)", what, exc, sum(backoff))
+        log.warning("lost %s (%s); waiting for it to come back (bounded back-off, %g s at most)", what, exc, sum(backoff))
     log.warning("retrying %s in %.1f s (try %d of %d)", what, wait, attempt + 1, len(backoff) + 1)
     return wait
 

@@ -22,7 +22,7 @@ import pytest
 from services import cli
 from services.core.configs import parse_config
 from services.mesh import processes
-from services.mesh.config import MeshConfig, open_session
+from services.mesh.config import MeshConfig, MeshUnreachable, open_session
 from services.mesh.runtime import Service
 from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
@@ -159,6 +159,17 @@ def test_a_router_on_a_port_in_use_says_so_at_once():
     lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
     assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert f"tcp/127.0.0.1:{port}: another program listens there already" in lines[0]
+
+
+def test_up_on_a_port_another_program_holds_says_so_in_one_sentence(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{port}"], prefix="busy")
+        with pytest.raises(MeshUnreachable, match="another program, not a Zenoh router, listens there"):
+            processes.up(cfg, ["apartment"], timeout=30.0, run_dir=tmp_path)
+    assert not list(tmp_path.glob("*.pid"))  # nothing was started
 
 
 def test_status_exits_1_naming_a_service_up_started_that_is_gone(router, mesh_cfg, tmp_path, capsys):
