@@ -9,7 +9,6 @@ and the student ``mlp``. ``student-rogue`` is a student principal that attacks t
 
 from __future__ import annotations
 
-import threading
 import time
 from types import SimpleNamespace
 
@@ -31,6 +30,8 @@ from services.distill.collect import kd_sample
 from services.distill.service import Datasets, serve_datasets
 from services.embedding.service import Embedder, serve_embedder
 from services.evaluate.service import Evaluator, serve_evaluator
+from services.mesh import secure
+from services.mesh.config import from_tree
 from services.mesh.runtime import NoReply, RemoteError, Service, alive, ask, wait_for
 from services.oracle.service import Oracle, serve_oracle
 from services.sim.service import Simulator, host, serve_simulator
@@ -143,6 +144,22 @@ def test_a_student_reads_the_distillation_samples_the_transfer_module_publishes(
         sub.undeclare()
 
 
+def test_the_operator_sees_the_poses_the_simulator_publishes(mesh):
+    got = []
+    sub = mesh.operator.declare_subscriber(keys.SIM_POSE.pattern(mesh.prefix), lambda s: got.append(str(s.key_expr)))
+    try:
+        deadline = time.monotonic() + 5.0  # the simulator publishes once its publisher learns that somebody listens
+        while not got and time.monotonic() < deadline:
+            obs = ask(mesh.operator, keys.SIM_RESET, ResetRequest(count=1, seed=1, observe=NO_IMAGES), timeout=10.0,
+                      prefix=mesh.prefix, workspace=WS)
+            ask(mesh.operator, keys.SIM_STEP, StepRequest(episodes=[obs.states[0].episode], actions=[0], observe=NO_IMAGES),
+                timeout=10.0, prefix=mesh.prefix, workspace=WS)
+            time.sleep(0.05)
+        assert got and all(k.startswith(f"{mesh.prefix}/sim/{WS}/pose/") for k in got)
+    finally:
+        sub.undeclare()
+
+
 def test_the_students_own_token_is_listed(mesh):
     assert ("student", "mlp") in alive(mesh.operator, mesh.prefix)
 
@@ -220,9 +237,6 @@ def test_a_students_forged_tokens_are_not_listed(mesh):
 
 
 def test_a_connection_with_one_principals_certificate_and_anothers_password_may_do_nothing(mesh, secure_mesh):
-    from services.mesh import secure
-    from services.mesh.config import from_tree
-
     creds = str(secure_mesh.creds)
     tree = secure.client_config(creds, "sim", [secure_mesh.endpoint])  # the simulator's name and password ...
     tree["transport"]["link"]["tls"].update(connect_certificate=f"{creds}/student-rogue.pem",
@@ -239,4 +253,3 @@ def test_the_services_keep_serving_after_the_attacks(mesh):
     obs = ask(mesh.operator, keys.SIM_RESET, ResetRequest(count=1, seed=0, observe=NO_IMAGES), timeout=10.0,
               prefix=mesh.prefix, workspace=WS)
     assert len(obs.states) == 1
-    threading.Event().wait(0)  # nothing left running: every impostor and subscriber was undeclared
