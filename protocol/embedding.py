@@ -1,4 +1,5 @@
-"""Embedding messages: first-person RRE (600 classes) and the local map descriptor (50 cells)."""
+"""Embedding messages: first-person RRE (600 classes) and the local map descriptor (C classes:
+the LMD artefact's place cells times its frame bins; 50 x 12 by default, 50 in the paper)."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ class LmdEmbedRequest(Message):
 
 class LmdEmbedReply(Message):
     phi_deg: list[float] = Field(description="rotation, degrees counter-clockwise, that takes each map into its canonical frame")
-    rre: NDArray = Field(description="float32 (N, 50), L1-normalised reciprocal-rank embedding over place cells")
-    top1: list[int] = Field(description="most probable place cell 0..49")
+    rre: NDArray = Field(description="float32 (N, C), L1-normalised reciprocal-rank embedding over the LMD classes: C = cells x frame bins of the artefact (class = cell * bins + bin of the canonical axis's world direction)")
+    top1: list[int] = Field(description="most probable LMD class 0..C-1 (its place cell: class // frame bins)")
     k: int
     model: str | None = Field(None, description="run name of the classifier that answered")

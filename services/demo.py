@@ -14,7 +14,7 @@ evaluate/report.py) and stops every service it started, also on Ctrl-C or SIGTER
   size, a finished teacher trained on the classifier now on disk (``cli._teacher_matches``), a
   data set newer than its teacher with the profile's episodes (a shorter one is resumed), a
   student newer than its data set. Anything else is retrained. A data set older than its teacher
-  is moved aside (``samples.stale-<time>.npz``), never deleted. Every artefact is written
+  (or made with another LMD classifier) is moved aside (``samples.stale-<time>.npz``), never deleted. Every artefact is written
   atomically, so a stage cut short by Ctrl-C leaves the last finished one in place.
 - A profile's artefacts live in its own data folder (``data``, ``data/quick``, ``data/paper``):
   the quick profile never overwrites the default's models.
@@ -261,15 +261,28 @@ def _newer(a: Path, b: Path) -> bool:
 
 
 def embedding_matches(profile: Profile, ws: Workspace) -> bool:
-    """Both classifiers load, the first-person one of the profile's backbone and image size."""
+    """Both classifiers load, the first-person one of the profile's backbone and image size, the
+    local-map one with the trainer's frame bins (an LMD of another layout is retrained)."""
+    from services.embedding import train_lmd
     from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
 
     try:
         fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
-        load_artefact(artefact_path(ws.path("models"), ws.name, "lmd"), ws.name, "lmd")
+        lmd = load_artefact(artefact_path(ws.path("models"), ws.name, "lmd"), ws.name, "lmd")
     except (ArtefactError, FileNotFoundError, OSError):
         return False
-    return fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
+    return (fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
+            and int(lmd.meta.get("frame_bins", 1)) == train_lmd.Config().frame_bins)
+
+
+def lmd_run(ws: Workspace) -> str | None:
+    """The run name of the LMD classifier on disk, or None."""
+    from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+
+    try:
+        return load_artefact(artefact_path(ws.path("models"), ws.name, "lmd"), ws.name, "lmd").meta.get("run_name")
+    except (ArtefactError, FileNotFoundError, OSError):
+        return None
 
 
 def teacher_run(ws: Workspace) -> str | None:
@@ -282,8 +295,9 @@ def teacher_run(ws: Workspace) -> str | None:
 
 
 def kd_state(profile: Profile, ws: Workspace) -> str:
-    """``missing``, ``stale`` (older than its teacher), ``short`` (fewer episodes than the profile's:
-    ``lmdpgn distill`` goes on with it) or ``fresh``."""
+    """``missing``, ``stale`` (older than its teacher, or its descriptors made by another LMD
+    classifier than the one on disk), ``short`` (fewer episodes than the profile's: ``lmdpgn
+    distill`` goes on with it) or ``fresh``."""
     from services.distill.store import KdStore, StoreError
 
     if not ws.samples.is_file():
@@ -291,8 +305,11 @@ def kd_state(profile: Profile, ws: Workspace) -> str:
     if not ws.teacher.is_file() or not _newer(ws.samples, ws.teacher):
         return "stale"
     try:
-        episodes = int(KdStore.open(ws.data_dir, ws.name).meta.get("episodes", 0))
+        meta = KdStore.open(ws.data_dir, ws.name).meta
+        episodes = int(meta.get("episodes", 0))
     except (StoreError, OSError, ValueError):
+        return "stale"
+    if meta.get("lmd_model") != lmd_run(ws):
         return "stale"
     return "fresh" if episodes >= profile.distill_episodes else "short"
 
@@ -342,7 +359,7 @@ def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: St
             if state == "stale":
                 aside = ws.samples.with_name(f"samples.stale-{int(time.time())}.npz")
                 ws.samples.rename(aside)
-                log.info("the data set of %s is older than its teacher: moved to %s", ws.name, aside)
+                log.info("the data set of %s is older than its teacher or its LMD classifier: moved to %s", ws.name, aside)
             r = lmdpgn(["distill", *common, "--episodes", str(profile.distill_episodes), "--fpv-size", str(profile.fpv_size)])
             say(f"{r.get('raw_samples')} samples ({r.get('merged_samples')} merged) from {r.get('episodes')} episodes"
                 + (" (the stale one moved aside)" if state == "stale" else ""))

@@ -6,7 +6,7 @@ in another language"), to show what a student in any language has to do:
 
 1. download the distillation data set, page by page, from ``{prefix}/kd/{workspace}/dataset``
    (``DatasetRequest`` -> ``DatasetReply`` until ``next_offset`` is null);
-2. fit a model of its own: a softmax regression, numpy only, from the 50-dim local map
+2. fit a model of its own: a softmax regression, numpy only, from the local map
    descriptor (``KdSample.lmd``) to a distribution over the 13 actions in the canonical frame of
    the local map, by full-batch Adam on KL(target || model), the softmax restricted to the
    sample's safe actions (see ``fit``);
@@ -53,7 +53,7 @@ VERSION = "foreign-student-0.1.0"
 SCHEMA_VERSION = 1
 NUM_ACTIONS = 13  # 0 = theta_o (random turn); k = 1..12 turn by (k-1)*30 deg counter-clockwise
 N_TURNS = 12
-LMD_DIM = 50
+MAX_LMD_DIM = 4096  # descriptor length: the LMD classifier's classes (600 by default, 50 in the paper), read from the data
 MAX_BATCH = 4096  # local maps per act request (what embed/{ws}/lmd accepts)
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
 MAX_PAYLOAD_BYTES = MAX_ARRAY_BYTES + 16 * 1024 * 1024
@@ -359,8 +359,9 @@ def download(session, key: str, merged: bool, page: int, timeout: float, max_sam
                 x = array(raw["lmd"], "lmd", "KdSample", dtype="float32", ndim=1)
                 t = array(raw["target"], "target", "KdSample", dtype="float32", ndim=1)
                 m = array(raw["safe"], "safe", "KdSample", dtype="bool", ndim=1)
-                if x.shape[0] != LMD_DIM or t.shape[0] != NUM_ACTIONS or m.shape[0] != NUM_ACTIONS:
-                    raise WireError("bad_request", "lmd (50,), target (13,), safe (13,)")
+                dim = len(lmd[0]) if lmd else x.shape[0]  # the first usable sample fixes the descriptor's length
+                if not 1 <= x.shape[0] <= MAX_LMD_DIM or x.shape[0] != dim or t.shape[0] != NUM_ACTIONS or m.shape[0] != NUM_ACTIONS:
+                    raise WireError("bad_request", f"lmd ({dim},), target (13,), safe (13,)")
                 if s["workspace"] != workspace:
                     raise WireError("bad_request", "another workspace")
                 w = s["merged"]
@@ -399,7 +400,7 @@ def download(session, key: str, merged: bool, page: int, timeout: float, max_sam
 class SoftmaxRegression:
     """p(a | x) = softmax(x W + b), over the 13 actions of the canonical frame; x is the LMD."""
 
-    def __init__(self, dim: int = LMD_DIM, n_actions: int = NUM_ACTIONS):
+    def __init__(self, dim: int, n_actions: int = NUM_ACTIONS):
         self.W = np.zeros((dim, n_actions))
         self.b = np.zeros(n_actions)
 
@@ -590,7 +591,7 @@ class Student:
         return encode("StudentActReply", actions=[int(a) for a in actions], probs=nd(probs.astype(np.float32)))
 
     def embed(self, maps: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """phi_deg (N,) and rre (N, 50) of the local maps, from embed/{ws}/lmd."""
+        """phi_deg (N,) and rre (N, D) of the local maps, from embed/{ws}/lmd (D: the model's input)."""
         try:
             kind, body = query(self.session, self.embed_key, encode("LmdEmbedRequest", maps=maps, k=self.k), self.embed_timeout)
         except NoReply as exc:
@@ -605,9 +606,10 @@ class Student:
             rep = decode(body, "LmdEmbedReply")
             rre = array(rep["rre"], "rre", "LmdEmbedReply", dtype="float32", ndim=2)
             phi = rep["phi_deg"]
-            if (not isinstance(phi, list) or len(phi) != n or rre.shape != (n, LMD_DIM)
+            dim = self.model.W.shape[0]
+            if (not isinstance(phi, list) or len(phi) != n or rre.shape != (n, dim)
                     or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in phi)):
-                raise WireError("internal", f"phi_deg must be {n} finite numbers and rre float32 ({n}, {LMD_DIM}), got "
+                raise WireError("internal", f"phi_deg must be {n} finite numbers and rre float32 ({n}, {dim}), got "
                                 f"{len(phi) if isinstance(phi, list) else phi!r} and {list(rre.shape)}")
         except WireError as exc:
             raise WireError("internal", f"the reply of {self.embed_key} is unusable: {exc.message}") from None

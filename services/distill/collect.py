@@ -66,6 +66,7 @@ class MeshKdEnv:
 
     def lmd(self, maps):
         r = self._ask(keys.EMBED_LMD, LmdEmbedRequest(maps=_raw(maps)))
+        self.lmd_model = r.model  # the data set records which classifier made its descriptors
         return np.asarray(r.phi_deg, dtype=np.float64), r.rre.to_numpy()
 
 

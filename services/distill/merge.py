@@ -34,7 +34,7 @@ class Merged(NamedTuple):
 
 
 def merge(lmd, target, safe, threshold: float = DEFAULT_THRESHOLD) -> Merged:
-    """Merge raw samples (lmd float (N, 50), target (N, 13), safe bool (N, 13)) in order."""
+    """Merge raw samples (lmd float (N, D), target (N, 13), safe bool (N, 13)) in order."""
     x = np.asarray(lmd, dtype=np.float32)
     t = np.asarray(target, dtype=np.float64)
     s = np.asarray(safe, dtype=bool)

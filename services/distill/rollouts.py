@@ -33,7 +33,7 @@ from typing import ClassVar, NamedTuple, Protocol
 import numpy as np
 
 from services.distill.frames import to_canonical
-from services.distill.store import KdStore, store_path
+from services.distill.store import KdStore, StoreError, store_path
 
 log = logging.getLogger("lmdpgn.distill")
 
@@ -87,7 +87,7 @@ class KdEnv(Protocol):
     def ranks(self, fpv: np.ndarray, safe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(q float (N, 13), targets float (N, 13)), robot frame"""
     def lmd(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(phi_deg (N,), descriptor float (N, 50))"""
+        """(phi_deg (N,), descriptor float (N, D))"""
 
 
 def greedy_or_random(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
@@ -169,6 +169,12 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
             store.meta["teacher_queries"] = queries  # spent on a round that is not kept
             store.save(config.path)
             break
+        model = getattr(env, "lmd_model", None)
+        if model and store.meta.get("lmd_model", model) != model:
+            raise StoreError(f"{config.path} was collected with the LMD classifier {store.meta['lmd_model']}, but "
+                             f"{model} answers now: its descriptors would not mix; move the file aside to collect anew")
+        if model:
+            store.meta["lmd_model"] = model
         new = [s for s in samples if store.add(*s)]
         done += 1
         store.meta.update({"rounds": done, "teacher_queries": queries, "episodes": done * config.parallel,

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from protocol import keys
 from protocol.limits import (
     MAX_ARTEFACT_BYTES,
     MAX_MODEL_CLASSES,
@@ -62,8 +63,10 @@ class Artefact:
 
 
 def artefact_path(models_dir, workspace: str, kind: str) -> Path:
-    """The conventional file of a workspace's classifier: ``{models_dir}/{workspace}/{kind}.pt``."""
-    return Path(models_dir) / workspace / f"{kind}.pt"
+    """The conventional file of a workspace's classifier: ``{models_dir}/{workspace}/{kind}.pt``. A
+    workspace that cannot go into a key (``..``, ``*``) raises ``KeyParamError``: no path is built
+    from an unchecked wire value (``models/../fpv.pt``)."""
+    return Path(models_dir) / keys.check_param("workspace", workspace) / f"{kind}.pt"
 
 
 def save_artefact(path, model: nn.Module, meta: dict) -> Path:
@@ -163,7 +166,7 @@ def embed_fpv(model: nn.Module, images: np.ndarray, k: int) -> tuple[np.ndarray,
 
 def embed_lmd(model: nn.Module, maps: np.ndarray, k: int, region: ReferenceRegion | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local maps -> ``(phi_deg (N,), rre float32 (N, 50), top1 int64 (N,))``.
+    """Local maps -> ``(phi_deg (N,), rre float32 (N, C), top1 int64 (N,))`` with C the model's classes.
 
     Maps of another size are resampled (nearest, no new colours) to ``model.input_size``, then
     canonicalised with ``region`` (default: the one the model was trained with, which

@@ -1,12 +1,13 @@
-"""Train the local-map place classifier (50 cells; DESIGN section 4), CleanRL style.
+"""Train the local-map place classifier (50 cells x 12 frame bins; DESIGN section 4), CleanRL style.
 
 ``train(config, render, grid, fits) -> metrics``: sample ``per_class`` poses in each of the 50
 cells (headings uniform), render their local maps through ``render`` (see :mod:`dataset`),
 canonicalise them (:mod:`lmd`, the reference region below), train the CNN on the canonical
 maps with cross-entropy, score a held-out set drawn with another seed, save the artefact.
-Metrics: ``lmd_top1`` (50 cells, held out) and ``train_seconds`` (data and training).
+Metrics: ``lmd_top1`` (the classes, held out), ``lmd_cell_top1`` (their cells) and
+``train_seconds`` (data and training).
 
-Measured with the defaults (benchmarks/measure_embedding.py train, 2 CPU cores shared with
+Measured with one frame bin (the paper's classes) (benchmarks/measure_embedding.py train, 2 CPU cores shared with
 other work): held-out top-1 95.9 / 94.9 / 94.9 % (apartment / office / house), 89 / 93 / 92 %
 on maps rendered with SLAM noise, about 45 s each.
 """
@@ -24,13 +25,19 @@ import torch
 from services.embedding import nets
 from services.embedding.artefacts import artefact_path, save_artefact
 from services.embedding.dataset import (
+    PlaceData,
     RenderFn,
     build_lmd_dataset,
     epoch_seed,
     held_out_seed,
 )
 from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
-from services.embedding.places import LONG_SIDE_CELLS, SHORT_SIDE_CELLS, FitsFn, PlaceGrid
+from services.embedding.places import (
+    LONG_SIDE_CELLS,
+    SHORT_SIDE_CELLS,
+    FitsFn,
+    PlaceGrid,
+)
 
 log = logging.getLogger("train_lmd")
 
@@ -88,6 +95,17 @@ class Config:
     area (DESIGN section 3 stays the FPV's layout); recorded in the artefact's place_grid"""
     grid_short: int = SHORT_SIDE_CELLS
     """place cells along the shorter side (see grid_long)"""
+    frame_bins: int = 12
+    """classes per cell by the world direction of the canonical axis (psi + phi), in bins of
+    360/frame_bins degrees: class = cell * frame_bins + bin (labels from the training poses, as
+    the cells are; at run time only the map is needed). 1 is the paper's (a class is a cell).
+    The paper's frame turns as the robot crosses a room, so one cell mixes canonical frames and
+    one descriptor stood for targets in different frames; with 12 bins a canonical target means
+    one world direction again. Measured (200 test episodes, seed 1, the served teachers, 1,024
+    distillation episodes): the MLP student in the house 65.0 % with 1 bin (40 epochs), 83.5 %
+    with 12 (40 epochs); in the office 88.5 % with 1 bin (40 epochs), 85.5 % with 12 (stopped by
+    patience at 16): within each other's intervals. Held-out accuracy with 12 bins: cell 94.4 /
+    95.3 % (house / office), class 86.8 / 89.4 %"""
     rre_k: int = 20
     """default top-K of the reciprocal-rank embedding, stored in the artefact (held-out
     nearest-neighbour retrieval of the cell: K=5 94.1-95.2 %, K=20 94.8-95.6 %, K=50
@@ -118,12 +136,26 @@ def lmd_grid(config: Config, grid: PlaceGrid) -> PlaceGrid:
     return PlaceGrid.from_bbox(grid.bbox, config.grid_long, config.grid_short)
 
 
+def frame_bin(psi_deg: np.ndarray, phi_deg: np.ndarray, bins: int) -> np.ndarray:
+    """The bin (0..bins-1) of the canonical axis's world direction psi + phi (degrees, counter-
+    clockwise from world +x), bins of 360/bins degrees centred on multiples of 360/bins."""
+    width = 360.0 / bins
+    return (np.floor(((psi_deg + phi_deg) % 360.0) / width + 0.5).astype(np.int64)) % bins
+
+
+def with_frame_bins(d: PlaceData, bins: int) -> PlaceData:
+    """``d`` with its cell labels refined to cell * bins + frame bin."""
+    return d._replace(labels=d.labels * bins + frame_bin(d.poses[:, 2], d.phi, bins))
+
+
 def run_name(config: Config) -> str:
     return f"{config.workspace}__lmd_{config.backbone}__{config.seed}__{int(time.time())}"
 
 
 def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> dict:
     """Build the data, train, evaluate held out, save the artefact; returns the metrics."""
+    if not 1 <= config.frame_bins <= 36:
+        raise ValueError(f"frame_bins must be 1..36 (bins of 360/frame_bins degrees), got {config.frame_bins}")
     t_start = time.perf_counter()
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -138,21 +170,27 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     train_set = build_lmd_dataset(render, grid, fits, config.per_class, config.seed, config.map_size,
                                   noise=config.noise, **common)
 
+    def binned(d: PlaceData) -> PlaceData:
+        return with_frame_bins(d, config.frame_bins) if config.frame_bins > 1 else d
+
+    train_set = binned(train_set)
+
     def epoch_data(ep: int):
         if ep == 0 or not config.fresh_epochs:
             return train_set.images, train_set.labels
-        d = build_lmd_dataset(render, grid, fits, config.per_class, epoch_seed(config.seed, ep), config.map_size,
-                              noise=config.noise, workspace=config.workspace, region=region, data_dir=None)
+        d = binned(build_lmd_dataset(render, grid, fits, config.per_class, epoch_seed(config.seed, ep), config.map_size,
+                                     noise=config.noise, workspace=config.workspace, region=region, data_dir=None))
         return d.images, d.labels
 
-    val_set = build_lmd_dataset(render, grid, fits, config.val_per_class, held_out_seed(config.seed),
-                                config.map_size, noise=False, **common)
+    val_set = binned(build_lmd_dataset(render, grid, fits, config.val_per_class, held_out_seed(config.seed),
+                                       config.map_size, noise=False, **common))
     t_data = time.perf_counter() - t_start
     log.info("data: %d train, %d held-out maps, %d empty cells, %.1f s",
              len(train_set.labels), len(val_set.labels), len(train_set.empty), t_data)
 
     net_kwargs: dict = {"width": config.width} if config.backbone == "small" else {}
-    model = nets.build(config.backbone, grid.n_cells, config.map_size, "lmd", **net_kwargs)
+    n_classes = grid.n_cells * config.frame_bins
+    model = nets.build(config.backbone, n_classes, config.map_size, "lmd", **net_kwargs)
     history = nets.fit_classifier(
         model, epoch_data, epochs=config.epochs, batch_size=config.batch_size,
         lr=config.lr, weight_decay=config.weight_decay, seed=config.seed,
@@ -161,6 +199,7 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     pred = nets.predict(model, val_set.images)
     metrics = {
         "lmd_top1": float(np.mean(pred == val_set.labels)),
+        "lmd_cell_top1": float(np.mean(pred // config.frame_bins == val_set.labels // config.frame_bins)),
         "train_top1": history[-1]["train_top1"] if history else float("nan"),
         "n_train": int(len(train_set.labels)) * (config.epochs if config.fresh_epochs else 1),
         "n_val": int(len(val_set.labels)),
@@ -170,7 +209,8 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     }
     path = save_artefact(artefact_path(config.models_dir, config.workspace, "lmd"), model, {
         "kind": "lmd", "workspace": config.workspace, "backbone": config.backbone, "net_kwargs": net_kwargs,
-        "n_classes": grid.n_cells, "input_size": config.map_size, "place_grid": grid.to_dict(),
+        "n_classes": n_classes, "frame_bins": config.frame_bins, "input_size": config.map_size,
+        "place_grid": grid.to_dict(),
         "rre_k": config.rre_k, "lmd_region": region.to_dict(), "seed": config.seed, "run_name": name,
         "metrics": metrics, "history": history, "config": dataclasses.asdict(config)})
     metrics["artefact"] = str(path)

@@ -1,6 +1,6 @@
 """Train the student MLP on the distillation data set (DESIGN section 7), top to bottom.
 
-Data: the transfer module's samples, local map descriptor (50) -> canonical target (13), merged
+Data: the transfer module's samples, local map descriptor (D: the LMD classifier's classes, 600 by default) -> canonical target (13), merged
 (sampling-efficient KD) or raw. Loss: KL(target || student). Adam, lr 0.001, batch 32 (the
 paper's). A held-out tenth of the samples (drawn with the seed) reports the loss and how often
 the student's best safe action is the teacher's; the epoch with the lowest held-out loss is kept.
@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from protocol import keys
 from protocol.limits import MAX_ARTEFACT_BYTES, MAX_STUDENT_INPUT
 from services.core.atomic import write_atomic
 from services.student.mlp import build_mlp, kl_loss
@@ -39,7 +40,11 @@ class Config:
     seed: int = 0
     """seed of the weights, the held-out split and the batch order"""
     epochs: int = 40
-    """passes over the training samples"""
+    """passes over the training samples, at most (see ``patience``)"""
+    patience: int = 6
+    """stop after this many epochs without a lower held-out KL (0: run every epoch); the best
+    epoch is kept either way. Measured in the house (merged set): the held-out KL bottomed at
+    epoch 8 and rose after it, so 40 epochs spent 4x the time for a worse-fitted tail"""
     batch_size: int = 32
     """samples per Adam step (the paper's)"""
     lr: float = 1e-3
@@ -60,7 +65,9 @@ class Config:
 
 
 def student_path(data_dir: str | Path, workspace: str, name: str) -> Path:
-    return Path(data_dir) / "models" / workspace / f"student-{name}.pt"
+    """``{data_dir}/models/{workspace}/student-{name}.pt``; a workspace or name that cannot go into a
+    key raises ``KeyParamError`` (no path from an unchecked wire value)."""
+    return Path(data_dir) / "models" / keys.check_param("workspace", workspace) / f"student-{keys.check_param('name', name)}.pt"
 
 
 def run_name(config: Config) -> str:
@@ -76,7 +83,7 @@ def _agreement(logits: torch.Tensor, target: torch.Tensor, safe: torch.Tensor) -
 
 
 def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None = None) -> dict:
-    """Fit the MLP on (lmd (N, 50), canonical target (N, 13), canonical safe (N, 13)); save it."""
+    """Fit the MLP on (lmd (N, D), canonical target (N, 13), canonical safe (N, 13)); save it."""
     t0 = time.monotonic()
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -120,6 +127,9 @@ def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray,
         if val_loss < best_loss:
             best_loss = val_loss
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        elif config.patience and ep + 1 - min(history, key=lambda h: h["val_kl"])["epoch"] >= config.patience:
+            log.info("held-out KL has not improved for %d epochs: stopping", config.patience)
+            break
     model.load_state_dict(best_state)
     with open(run_dir / "curve.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(history[0]))

@@ -59,7 +59,7 @@ def test_embedding_without_a_model_is_not_ready_naming_the_train_command(mesh, m
 def test_training_through_the_mesh_writes_models_the_service_then_serves(mesh, mesh_cfg):
     session, data_dir = mesh
     fpv = train_fpv.Config(workspace=WS, data_dir=str(data_dir), **TINY)
-    lmd = train_lmd.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    lmd = lmd_config = train_lmd.Config(workspace=WS, data_dir=str(data_dir), **TINY)
     result = jobs.train_embedding(session, fpv, lmd, mesh_cfg.prefix)
     for k in ("fpv_top1", "fpv_cell_top1", "lmd_top1", "train_seconds"):
         assert 0.0 <= result[k] <= (1.0 if k != "train_seconds" else 1e6)
@@ -68,7 +68,7 @@ def test_training_through_the_mesh_writes_models_the_service_then_serves(mesh, m
     assert rre.shape == (3, 600) and np.allclose(rre.sum(axis=1), 1.0, atol=1e-5)
     assert ((rre > 0).sum(axis=1) == 5).all()
     lmd = call(session, keys.EMBED_LMD.key(mesh_cfg.prefix, workspace=WS), LmdEmbedRequest(maps=_images("lmd")), LmdEmbedReply)
-    assert lmd.rre.to_numpy().shape == (3, 50) and len(lmd.phi_deg) == 3
+    assert lmd.rre.to_numpy().shape == (3, 50 * lmd_config.frame_bins) and len(lmd.phi_deg) == 3
 
 
 def test_a_corrupt_model_file_is_not_ready_and_the_service_keeps_serving(mesh, mesh_cfg):

@@ -570,3 +570,18 @@ def test_an_episode_done_at_its_reset_teaches_nothing_and_the_round_goes_on(tmp_
     ids = set(KdStore.load(config.path, WS).ids())
     assert result["finished"]
     assert ids == {i for i in _expected_ids(config) if i.split("/")[0].split("-")[2] != "1"}
+
+
+def test_a_collection_resumed_under_another_lmd_classifier_is_refused_keeping_its_rounds(tmp_path):
+    config = _config(tmp_path, episodes=16)  # 4 rounds
+    stop = threading.Event()
+    first = ToyWorld()
+    first.lmd_model = "lmd-run-a"
+    rollouts.collect(config, first, stop=stop, progress=lambda n, row: stop.set())
+    assert KdStore.load(config.path, WS).meta["lmd_model"] == "lmd-run-a"
+    second = ToyWorld()
+    second.lmd_model = "lmd-run-b"  # descriptors of another classifier would not mix with the stored ones
+    with pytest.raises(StoreError, match="lmd-run-a"):
+        rollouts.collect(config, second)
+    st = KdStore.load(config.path, WS)
+    assert st.meta["rounds"] == 1 and st.meta["lmd_model"] == "lmd-run-a"

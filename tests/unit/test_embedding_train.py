@@ -147,9 +147,10 @@ def test_lmd_trainer_end_to_end(tmp_path):
     assert art.region == cfg.region
     maps = FakeRender()(np.array([[2.0, 2.0, 10.0], [7.0, 3.0, 200.0]]), "local_map", size=51)
     phi, rre, top1 = embed_lmd(art.model, maps, 5)
-    assert phi.shape == (2,) and rre.shape == (2, 50) and top1.shape == (2,)
+    classes = 50 * cfg.frame_bins  # every cell split by the direction of the canonical axis
+    assert phi.shape == (2,) and rre.shape == (2, classes) and top1.shape == (2,)
     np.testing.assert_allclose(rre.sum(axis=1), 1.0, rtol=1e-5)
-    assert [a.shape for a in embed_lmd(art.model, np.zeros((0, 51, 51, 3), np.uint8), 5)] == [(0,), (0, 50), (0,)]
+    assert [a.shape for a in embed_lmd(art.model, np.zeros((0, 51, 51, 3), np.uint8), 5)] == [(0,), (0, classes), (0,)]
 
 
 def test_artefact_errors(tmp_path):

@@ -55,7 +55,7 @@ def test_lmd_trainer_with_the_fine_grid(tmp_path):
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
     fits = fits_from_occupancy(free, (0.0, 0.0), 0.1, 0.18)
     cfg = train_lmd.Config(workspace="toy", epochs=1, per_class=1, val_per_class=1, width=8,
-                           grid_long=20, grid_short=10, data_dir=str(tmp_path))
+                           grid_long=20, grid_short=10, frame_bins=1, data_dir=str(tmp_path))
     m = train_lmd.train(cfg, _render, COARSE, fits)
     art = load_artefact(m["artefact"], "toy", "lmd")
     assert art.grid == FINE and art.meta["n_classes"] == 200
