@@ -77,6 +77,10 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
     if issubclass(model, Message):
         if "schema_version" not in raw:
             raise DecodeError(ErrorCode.bad_request, f"{model.__name__} needs 'schema_version' (this service speaks {SCHEMA_VERSION})", "schema_version")
+        if type(raw["schema_version"]) is not int:  # not even True or 1.0: strict, as every integer field
+            got = raw["schema_version"]
+            raise DecodeError(ErrorCode.bad_request, f"{model.__name__}.schema_version: should be an integer, got "
+                              f"{type(got).__name__} {repr(got)[:40]}", "schema_version")
         if raw["schema_version"] != SCHEMA_VERSION:
             raise DecodeError(
                 ErrorCode.version_mismatch,

@@ -8,10 +8,10 @@ not repeat it: the message around them is versioned.
 from __future__ import annotations
 
 from enum import Enum
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from protocol.actions import NUM_ACTIONS, Action
 from protocol.limits import MAX_ABS_PSI_DEG, MAX_ARRAY_BYTES, MAX_COORDINATE_M
@@ -30,6 +30,8 @@ __all__ = [
     "ErrorReply",
     "MAX_ARRAY_BYTES",
     "DTYPES",
+    "FloatPair",
+    "FloatQuad",
 ]
 
 DTYPES = ("uint8", "int8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool")
@@ -46,10 +48,28 @@ WorkspaceName = Annotated[
 ]
 
 
-class Value(BaseModel):
-    """A nested value type: strict about unknown fields, not versioned on its own."""
+def _list_as_tuple(v: Any) -> Any:
+    # msgpack has one array type: a fixed-length array (a JSON-Schema prefixItems tuple) arrives as
+    # a list, and strict mode takes only a tuple for a tuple field; the items stay strict
+    return tuple(v) if isinstance(v, list) else v
 
-    model_config = ConfigDict(extra="forbid", frozen=False)
+
+FloatPair = Annotated[tuple[float, float], BeforeValidator(_list_as_tuple)]
+"""two numbers: a msgpack array of length 2"""
+FloatQuad = Annotated[tuple[float, float, float, float], BeforeValidator(_list_as_tuple)]
+"""four numbers: a msgpack array of length 4"""
+
+
+class Value(BaseModel):
+    """A nested value type: strict about unknown fields and about types, not versioned on its own.
+
+    Strict (issue 10): what protocol/schema/ says is exactly what is accepted. An integer field
+    refuses ``true``, ``1.0`` and ``"1"``; a bool field refuses 0 and 1; a str field refuses bin and
+    a bytes field str. A float field takes an integer too (JSON Schema's ``number`` admits one, and
+    encoders in other languages write a whole float as an int).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=False, strict=True)
 
 
 class Message(Value):
@@ -137,12 +157,22 @@ class ErrorCode(str, Enum):
     internal = "internal"
 
 
+def _error_code(v: Any) -> Any:
+    # an enum travels as its value; strict mode alone takes only an ErrorCode instance
+    if type(v) is str:
+        try:
+            return ErrorCode(v)
+        except ValueError:
+            raise ValueError(f"should be one of {', '.join(c.value for c in ErrorCode)}") from None
+    return v
+
+
 class ErrorReply(Message):
     """What a service answers when it cannot answer the request.
 
     It comes back as a Zenoh error reply (``reply_err``), its payload this message in msgpack.
     """
 
-    code: ErrorCode
+    code: Annotated[ErrorCode, BeforeValidator(_error_code)]
     message: str = Field(description="a sentence a person understands")
     field: str | None = Field(None, description="dotted path of the offending field, e.g. 'poses.3.x'")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from protocol.common import Message, NDArray
+from protocol.common import FloatPair, Message, NDArray
 from protocol.limits import (
     MAX_EPISODES,
     MAX_EVAL_EPISODE_STEPS,
@@ -34,7 +34,7 @@ class ScoreReply(Message):
     planner: str
     episodes: int
     success_rate: float = Field(description="0..1")
-    success_ci95: tuple[float, float] = Field(description="Wilson 95% interval")
+    success_ci95: FloatPair = Field(description="Wilson 95% interval")
     spl: float = Field(description="success weighted by path length, Anderson et al. 2018")
     mean_final_distance_m: float
     collisions_per_episode: float

@@ -77,3 +77,52 @@ def examples() -> dict[str, BaseModel]:
                             trajectories=[NDArray.of(np.array([[2.0, 1.5, 90.0], [2.0, 2.0, 90.0]]))]),
     ]
     return {type(m).__name__: m for m in ex}
+
+
+# -- refused payloads: strict wire types (issue 10) -------------------------------------------
+
+NOT_AN_INTEGER = {"true": True, "1.0": 1.0, "str_1": "1"}
+"""what an integer field refuses though a lax reader would take it as 1"""
+NOT_A_BOOLEAN = {"int_1": 1, "int_0": 0}
+"""what a boolean field refuses"""
+
+
+def _set(wire: dict, path: str, value) -> dict:
+    parts = path.split(".")
+    node = wire
+    for p in parts[:-1]:
+        node = node[int(p)] if isinstance(node, list) else node[p]
+    last = parts[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return wire
+
+
+def refused() -> list[dict]:
+    """Payloads a service must refuse with ``bad_request`` naming ``field``: an example message with
+    one field of the wrong wire type. Each is ``{"name", "model", "field", "wire"}``, ``wire`` the
+    msgpack-ready dict (protocol/vectors/refused/)."""
+    from protocol.codec import to_wire
+
+    ex = examples()
+    integer_fields = [
+        ("HealthRequest", "schema_version"),
+        ("ResetRequest", "count"),
+        ("ResetRequest", "observe.fpv_size"),
+        ("StepRequest", "actions.0"),
+        ("RenderRequest", "seed"),
+        ("RenderRequest", "poses.shape.0"),
+        ("FpvEmbedRequest", "k"),
+        ("DatasetRequest", "limit"),
+        ("ScoreRequest", "episodes"),
+    ]
+    boolean_fields = [("InfoRequest", "include_grid"), ("DatasetRequest", "merged"), ("ResetRequest", "observe.noise")]
+    cases = []
+    for fields, values in ((integer_fields, NOT_AN_INTEGER), (boolean_fields, NOT_A_BOOLEAN)):
+        for model, field in fields:
+            for label, value in values.items():
+                wire = _set(to_wire(ex[model]), field, value)
+                cases.append({"name": f"{model}__{field.replace('.', '_')}__{label}", "model": model, "field": field, "wire": wire})
+    return cases

@@ -11,11 +11,12 @@ import base64
 import json
 from pathlib import Path
 
+import msgpack
 from pydantic import BaseModel
 
 from protocol.codec import encode, to_wire
 from protocol.common import ErrorReply, Message
-from protocol.examples import examples
+from protocol.examples import examples, refused
 from protocol.keys import ENDPOINTS
 from protocol.version import SCHEMA_VERSION
 
@@ -86,17 +87,39 @@ def expected_files() -> dict[str, bytes]:
             continue
         files[f"vectors/{name}.msgpack"] = encode(model)
         files[f"vectors/{name}.json"] = _dumps(_json_bytes(to_wire(model))).encode()
+    # payloads that must be refused (strict wire types): each a msgpack file, listed in index.json
+    cases = refused()
+    for case in cases:
+        files[f"vectors/refused/{case['name']}.msgpack"] = msgpack.packb(case["wire"], use_bin_type=True)
+    files["vectors/refused/index.json"] = _dumps({
+        "doc": "each payload must be refused with an ErrorReply of this code naming this field (a dotted path); "
+               "'value' is the field's wrong value as msgpack carries it (1.0 is a msgpack float, not an integer)",
+        "refused": [{"file": f"{c['name']}.msgpack", "model": c["model"], "field": c["field"], "code": "bad_request",
+                     "value": _json_bytes(_value_at(c["wire"], c["field"]))} for c in cases],
+    }).encode()
     return files
+
+
+def _value_at(wire: dict, path: str):
+    node = wire
+    for p in path.split("."):
+        node = node[int(p)] if isinstance(node, list) else node[p]
+    return node
+
+
+def _files_under(d: Path) -> list[Path]:
+    return sorted(p for p in d.rglob("*") if p.is_file())
 
 
 def write() -> list[str]:
     files = expected_files()
     for d in (SCHEMA_DIR, VECTOR_DIR):
         d.mkdir(exist_ok=True)
-        for old in d.iterdir():
-            if f"{d.name}/{old.name}" not in files:
+        for old in _files_under(d):
+            if old.relative_to(HERE).as_posix() not in files:
                 old.unlink()
     for rel, content in files.items():
+        (HERE / rel).parent.mkdir(parents=True, exist_ok=True)
         (HERE / rel).write_bytes(content)
     return sorted(files)
 
@@ -113,7 +136,7 @@ def check() -> list[str]:
             problems.append(f"stale protocol/{rel}")
     for d in (SCHEMA_DIR, VECTOR_DIR):
         if d.is_dir():
-            for p in d.iterdir():
-                if f"{d.name}/{p.name}" not in files:
-                    problems.append(f"extra protocol/{d.name}/{p.name}")
+            for p in _files_under(d):
+                if p.relative_to(HERE).as_posix() not in files:
+                    problems.append(f"extra protocol/{p.relative_to(HERE).as_posix()}")
     return problems

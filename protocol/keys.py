@@ -29,17 +29,32 @@ Kind = Literal["query", "publish", "liveliness"]
 def prefix(explicit: str | None = None) -> str:
     """The key prefix in force: the argument, else ``LMDPGN_PREFIX``, else ``lmdpgn``."""
     p = explicit or os.environ.get("LMDPGN_PREFIX") or DEFAULT_PREFIX
-    if not _PREFIX.match(p):
+    if not _PREFIX.fullmatch(p):
         raise ValueError(f"key prefix {p!r} must be 1-4 chunks of letters, digits, '_', '.', '-' separated by '/'")
     return p
 
 
+class KeyParamError(ValueError):
+    """A key, or one of its parameters, that is not one concrete key of an endpoint. ``field`` names
+    the parameter at fault (``workspace``), or is ``key`` when the key is not of the endpoint's form."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
 def check_param(name: str, value: str) -> str:
-    """Return ``value`` if it is safe inside a key expression, else raise ValueError."""
-    if not isinstance(value, str) or not _PARAM.match(value) or value in (".", ".."):
-        raise ValueError(
-            f"{name} {value!r} cannot go into a key expression: use 1-64 letters, digits, '_', '.' or '-' "
-            "(no '/', '*', '$', '?', '#', spaces)"
+    """Return ``value`` if it is safe inside a key expression and a file name, else raise
+    ``KeyParamError`` (a ValueError) naming ``name``.
+
+    Safe: 1-64 ASCII letters, digits, '_', '.', '-', and not '.' or '..' (services build paths
+    such as ``models/{workspace}/fpv.pt`` from a workspace).
+    """
+    if not isinstance(value, str) or not _PARAM.fullmatch(value) or value in (".", ".."):
+        raise KeyParamError(
+            name,
+            f"{name} {value!r} cannot go into a key expression: use 1-64 letters, digits, '_', '.' or '-', "
+            "not '.' or '..' (no '/', '*', '$', '?', '#', spaces)",
         )
     return value
 
@@ -76,11 +91,18 @@ class Endpoint:
         return f"{prefix(prefix_)}/{self.template.format(**filled)}"
 
     def parse(self, key: str, prefix_: str | None = None) -> dict[str, str]:
-        """The parameters of a concrete key of this endpoint."""
-        m = _key_regex(self.template, prefix(prefix_)).fullmatch(str(key))
+        """The parameters of a concrete key of this endpoint, each checked as ``key`` checks it.
+
+        Raises ``KeyParamError``: on ``key`` when the key is not of this endpoint's form (a query on
+        ``lmdpgn/**`` reaches every queryable), on the parameter when it is a wildcard (``*``,
+        ``a$*``) or cannot go into a key.
+        """
+        p = prefix(prefix_)
+        m = _key_regex(self.template, p).fullmatch(str(key))
         if not m:
-            raise ValueError(f"key {key!r} is not of the form {self.template}")
-        return m.groupdict()
+            raise KeyParamError("key", f"key {str(key)!r} is not one key of {p}/{self.template}: ask one concrete key, "
+                                "without wildcards")
+        return {k: check_param(k, v) for k, v in m.groupdict().items()}
 
 
 @functools.lru_cache(maxsize=256)

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from protocol.actions import NUM_ACTIONS
-from protocol.common import Image, Message, NDArray, Pose, Value
+from protocol.common import FloatPair, FloatQuad, Image, Message, NDArray, Pose, Value
 from protocol.limits import (
     MAX_BATCH,
     MAX_EPISODES,
@@ -37,12 +37,12 @@ class InfoReply(Message):
     kind: Literal["builtin", "map"]
     source: str = Field(description="generator and seed, or map file and crop")
     resolution_m: float = Field(description="metres per grid cell")
-    origin: tuple[float, float] = Field(description="world (x, y) metres of the outer corner of cell (0, 0)")
+    origin: FloatPair = Field(description="world (x, y) metres of the outer corner of cell (0, 0)")
     grid: NDArray | None = Field(None, description="uint8 (H, W): 0 free, 1 occupied, 2 unknown; row 0 = lowest y")
-    goal: tuple[float, float] = Field(description="goal point, world frame, metres")
+    goal: FloatPair = Field(description="goal point, world frame, metres")
     goal_radius_m: float = Field(description="success when the robot's centre is this close to the goal")
-    start_distance_m: tuple[float, float] = Field(description="geodesic range of episode starts, metres")
-    free_bbox: tuple[float, float, float, float] = Field(description="bounding box of free space (x_min, y_min, x_max, y_max), metres")
+    start_distance_m: FloatPair = Field(description="geodesic range of episode starts, metres")
+    free_bbox: FloatQuad = Field(description="bounding box of free space (x_min, y_min, x_max, y_max), metres")
     robot_radius_m: float
     step_m: float = Field(description="length of every move, metres")
     eval_step_limit: int = Field(description="steps per evaluation episode (50)")

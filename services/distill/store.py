@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol import keys
 from protocol.limits import MAX_ARTEFACT_BYTES, MAX_KD_SAMPLES
 from services.core import npz
 from services.core.atomic import write_atomic
@@ -26,7 +27,9 @@ class StoreError(Exception):
 
 
 def store_path(data_dir: str | Path, workspace: str) -> Path:
-    return Path(data_dir) / "kd" / workspace / "samples.npz"
+    """``{data_dir}/kd/{workspace}/samples.npz``; a workspace that cannot go into a key (``..``, ``*``)
+    raises ``KeyParamError``, so that no path is built from an unchecked wire value."""
+    return Path(data_dir) / "kd" / keys.check_param("workspace", workspace) / "samples.npz"
 
 
 @dataclass

@@ -70,7 +70,13 @@ def check_cost(n: int, side: int, budget: int, what: str, field: str) -> None:
 def image_batch(img: Image, field: str) -> np.ndarray:
     """uint8 (N, H, W, 3) RGB from a wire Image (raw batch, raw single, or PNG)."""
     if img.format == "png":
-        buf = cv2.imdecode(np.frombuffer(img.png, dtype=np.uint8), cv2.IMREAD_COLOR)
+        if not img.png.startswith(PNG_SIGNATURE):  # empty bytes make cv2.imdecode raise, not answer None
+            raise ServiceError("bad_request", f"png is not a PNG file ({len(img.png)} bytes, without the PNG signature)",
+                               f"{field}.png")
+        try:
+            buf = cv2.imdecode(np.frombuffer(img.png, dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:
+            buf = None
         if buf is None:
             raise ServiceError("bad_request", "png does not decode as an image", f"{field}.png")
         return cv2.cvtColor(buf, cv2.COLOR_BGR2RGB)[None]

@@ -63,7 +63,12 @@ class RemoteError(RuntimeError):
 
 
 class NoReply(TimeoutError):
-    """Nothing answered a query in time."""
+    """Nothing answered a query. ``reason``: ``"unmatched"`` (no queryable matched the key: the
+    empty answer comes at once) or ``"timeout"`` (the time ran out)."""
+
+    def __init__(self, message: str, reason: str = "timeout"):
+        super().__init__(message)
+        self.reason = reason
 
 
 def instance_id() -> str:
@@ -103,12 +108,14 @@ def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type
                 raise RemoteError(key, ErrorReply(code=ErrorCode.internal, message=f"reply does not decode: {exc.message}", field=exc.field)) from None
         payload = reply.err.payload.to_bytes()
         if payload == TIMEOUT_PAYLOAD:
-            raise NoReply(f"no reply on {key} within {timeout:g} s: the service took the query but did not answer in time")
+            raise NoReply(f"no reply on {key} within {timeout:g} s: the time ran out (a service took the query "
+                          "but did not answer in time)")
         raise RemoteError(key, decode_error(payload))
     waited = time.monotonic() - t0
     if waited < 0.5 * timeout:  # an empty answer at once: no queryable matched the key
-        raise NoReply(f"nothing serves {key}; is `{_serve_hint(key)}` running?")
-    raise NoReply(f"no reply on {key} within {timeout:g} s; is `{_serve_hint(key)}` running?")
+        raise NoReply(f"nothing serves {key}; is `{_serve_hint(key)}` running? (no queryable matched the key: "
+                      f"the empty answer came after {waited:.2g} s)", reason="unmatched")
+    raise NoReply(f"no reply on {key} within {timeout:g} s: the time ran out; is `{_serve_hint(key)}` running?")
 
 
 def ask(session: zenoh.Session, endpoint: Endpoint, request: BaseModel, *, timeout: float = 10.0,
@@ -214,12 +221,15 @@ class Service:
         error: ErrorReply | None = None
         payload = b""
         try:
+            # the key first: a wildcard or unsafe parameter is named before the payload is read
             params = endpoint.parse(key, self.prefix)
             request = decode(query.payload.to_bytes() if query.payload is not None else b"", endpoint.request)
             reply = handler(request, **params)
             if endpoint.reply is not None and not isinstance(reply, endpoint.reply):
                 raise TypeError(f"handler returned {type(reply).__name__}, expected {endpoint.reply.__name__}")
             payload = encode(reply)
+        except keys.KeyParamError as exc:
+            error = ErrorReply(code=ErrorCode.bad_request, message=str(exc), field=exc.field)
         except DecodeError as exc:
             error = exc.to_reply()
         except ServiceError as exc:

@@ -49,6 +49,7 @@ from typing import ClassVar, Literal, NamedTuple, Protocol
 
 import numpy as np
 
+from protocol import keys
 from protocol.actions import NUM_ACTIONS
 from services.teacher.nnql import NNQL, NNQLConfig, NNQLError
 
@@ -130,8 +131,9 @@ class Config:
 
 
 def teacher_path(data_dir: str | Path, workspace: str) -> Path:
-    """The trained teacher of a workspace: ``{data_dir}/models/{workspace}/teacher.npz``."""
-    return Path(data_dir) / "models" / workspace / "teacher.npz"
+    """The trained teacher of a workspace: ``{data_dir}/models/{workspace}/teacher.npz``; a workspace
+    that cannot go into a key raises ``KeyParamError`` (no path from an unchecked wire value)."""
+    return Path(data_dir) / "models" / keys.check_param("workspace", workspace) / "teacher.npz"
 
 
 class Batch(NamedTuple):

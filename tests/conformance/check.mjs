@@ -13,7 +13,9 @@
 //      the golden file,
 //   5. checks the rules the schema cannot say (NDArray data length, Image's one body),
 //   6. validates mutated messages (unknown field at the top and nested, wrong types, a required
-//      field missing, bad base64, a str where bin belongs) and requires every one to be refused.
+//      field missing, bad base64, a str where bin belongs) and requires every one to be refused,
+//   7. checks that every payload of protocol/vectors/refused/ (strict wire types: true, 1.0 or "1"
+//      for an integer, 0 or 1 for a boolean) breaks its schema at the field its index names.
 //
 // Key order: the schema files list `properties` in the models' definition order (schema_version
 // first), which is the order the Python encoder writes map keys in. The re-encoder takes each
@@ -422,7 +424,7 @@ function main() {
 
   const index = JSON.parse(readFileSync(join(SCHEMA_DIR, "index.json"), "utf8"));
   const schemaFiles = readdirSync(SCHEMA_DIR).filter((f) => f.endsWith(".json") && f !== "index.json").sort();
-  const vectorModels = [...new Set(readdirSync(VECTOR_DIR).map((f) => f.replace(/\.(msgpack|json)$/, "")))].sort();
+  const vectorModels = [...new Set(readdirSync(VECTOR_DIR).filter((f) => /\.(msgpack|json)$/.test(f)).map((f) => f.replace(/\.(msgpack|json)$/, "")))].sort();
   const models = [...new Set([...schemaFiles.map((f) => f.replace(/\.json$/, "")), ...vectorModels])].sort();
   const width = Math.max(...models.map((m) => m.length));
 
@@ -514,6 +516,43 @@ function main() {
       console.log(`FAIL  ${label}  ${why}`);
       failed++;
     }
+  }
+
+  // 7: the refused vectors (strict wire types): each payload breaks its schema, in its JSON form
+  // (ajv, naming the field) or on the wire (a msgpack float where the schema says integer: the
+  // re-encoding by the schema's types differs from the bytes)
+  {
+    const refusedDir = join(VECTOR_DIR, "refused");
+    const problems = [];
+    let cases = [];
+    if (existsSync(join(refusedDir, "index.json"))) {
+      cases = JSON.parse(readFileSync(join(refusedDir, "index.json"), "utf8")).refused ?? [];
+      for (const c of cases) {
+        const schema = JSON.parse(readFileSync(join(SCHEMA_DIR, `${c.model}.json`), "utf8"));
+        const validate = ajv.getSchema(`${c.model}.json`) ?? ajv.compile(schema);
+        const bytes = new Uint8Array(readFileSync(join(refusedDir, c.file)));
+        const wire = decodeWire(bytes);
+        const pointer = "/" + c.field.split(".").join("/");
+        let refusedBy = null;
+        if (!validate(jsonForm(wire))) {
+          refusedBy = validate.errors.some((e) => e.instancePath === pointer) ? "schema" : null;
+          if (!refusedBy) problems.push(`${c.file}: refused, but not at ${pointer}: ${ajv.errorsText(validate.errors)}`);
+        } else {
+          try {
+            if (!bytesEqual(encodeTyped(toWire(wire, schema, schema, "wire", wire, "", new Set())), bytes)) refusedBy = "wire";
+          } catch (e) {
+            if (!(e instanceof ContractError)) throw e;
+            refusedBy = "wire";
+          }
+          if (!refusedBy) problems.push(`${c.file}: accepted`);
+        }
+      }
+    } else {
+      problems.push("vectors/refused/index.json is missing");
+    }
+    const line = `${problems.length ? "FAIL" : "PASS"}  ${"refused".padEnd(width)}  ${cases.length} payloads of a wrong wire type, every one refused at its field`;
+    console.log(problems.length ? `${line}: ${problems.join("; ")}` : line);
+    problems.length ? failed++ : passed++;
   }
 
   for (const n of notes) console.log(`note  ${n}`);
