@@ -9,13 +9,17 @@ both alike. Payloads (request and reply each) of 100 B, 10 KB and 150 KB. Printe
 median and p99 round trip (microseconds), throughput with ``--window`` calls in flight
 (calls/s), and the ratios secure / plain.
 
-    .venv/bin/python benchmarks/bench_tls.py [--n 2000] [--window 16]
+On one host Zenoh moves payloads of 3 KB and more through shared memory, in both profiles;
+the second run turns it off on both sides, as between hosts, where every byte crosses the link.
+
+    .venv/bin/python benchmarks/bench_tls.py [--n 2000] [--window 16] [--shm on|off|both]
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import shutil
 import socket
 import statistics
 import subprocess
@@ -36,7 +40,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _server(plain: str, tls: str, creds: str, ready, stop) -> None:
+def _server(plain: str, tls: str, creds: str, zenoh_file: str | None, ready, stop) -> None:
     from protocol import keys
     from protocol.common import NDArray
     from protocol.embedding import LmdEmbedReply
@@ -50,8 +54,8 @@ def _server(plain: str, tls: str, creds: str, ready, stop) -> None:
 
     held = []
     for endpoint, secure in ((plain, None), (tls, creds)):
-        held.append(open_session(MeshConfig(listen=[endpoint], prefix=PREFIX, secure=secure), mode="router"))
-        cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding")
+        held.append(open_session(MeshConfig(listen=[endpoint], prefix=PREFIX, secure=secure, config_file=zenoh_file), mode="router"))
+        cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding", config_file=zenoh_file)
         svc = Service(open_session(cfg), "embedding", instance="bench", prefix=PREFIX)
         svc.serve(keys.EMBED_LMD, handler)
         held.append(svc)
@@ -74,33 +78,31 @@ def _throughput(session, key: str, payload: bytes, total: int, window: int) -> f
     return total / (time.perf_counter() - t0)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and profile")
-    ap.add_argument("--window", type=int, default=16, help="calls in flight in the throughput runs")
-    a = ap.parse_args()
+def run(n: int, window: int, creds: Path, shm: bool) -> None:
+    """One comparison: a server process with both routers, both client sessions here."""
     from protocol import keys
     from protocol.codec import encode
     from protocol.common import Image, NDArray
     from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
-    from services.mesh import secure
     from services.mesh.config import MeshConfig, open_session
     from services.mesh.runtime import call
 
-    creds = Path(tempfile.mkdtemp(prefix="bench-tls-")) / "out"
-    subprocess.run(["bash", str(ROOT / "deploy" / "certs" / "make_certs.sh"), "--out", str(creds), secure.OPERATOR, "embedding"],
-                   check=True, capture_output=True, timeout=60)
+    zenoh_file = None
+    if not shm:
+        zenoh_file = str(creds.parent / "no-shm.json5")
+        Path(zenoh_file).write_text('{ scouting: { multicast: { enabled: false } }, transport: { shared_memory: { enabled: false } } }\n')
     plain_ep, tls_ep = f"tcp/127.0.0.1:{_free_port()}", f"tls/127.0.0.1:{_free_port()}"
     ctx = mp.get_context("spawn")
     ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(plain_ep, tls_ep, str(creds), ready, stop), daemon=True)
+    proc = ctx.Process(target=_server, args=(plain_ep, tls_ep, str(creds), zenoh_file, ready, stop), daemon=True)
     proc.start()
     if not ready.wait(60):
         raise SystemExit("bench server did not start")
-    sessions = {"plain": open_session(MeshConfig(connect=[plain_ep], prefix=PREFIX)),
-                "secure": open_session(MeshConfig(connect=[tls_ep], prefix=PREFIX, secure=str(creds), principal="operator"))}
-    print(f"call round trip, plain tcp/ vs secure tls/ + mutual certificates + user/password + ACL (n={a.n}, "
-          f"throughput with {a.window} in flight)")
+    sessions = {"plain": open_session(MeshConfig(connect=[plain_ep], prefix=PREFIX, config_file=zenoh_file)),
+                "secure": open_session(MeshConfig(connect=[tls_ep], prefix=PREFIX, secure=str(creds), principal="operator",
+                                                  config_file=zenoh_file))}
+    print(f"call round trip, plain tcp/ vs secure tls/ + mutual certificates + user/password + ACL (n={n}, "
+          f"throughput with {window} in flight, shared memory {'on, as on one host' if shm else 'off, as between hosts'})")
     print(f"{'payload':>8} {'tcp_p50':>8} {'tls_p50':>8} {'tcp_p99':>8} {'tls_p99':>8} {'p50_x':>6} {'p99_x':>6} "
           f"{'tcp_call/s':>10} {'tls_call/s':>10} {'thru_x':>6}")
     p50_ratio = {}
@@ -112,12 +114,12 @@ def main() -> None:
             for _ in range(200):
                 call(session, key, req, LmdEmbedReply, timeout=5.0)
         times = {name: [] for name in sessions}
-        for _ in range(a.n):  # interleaved
+        for _ in range(n):  # interleaved
             for name, session in sessions.items():
                 t0 = time.perf_counter()
                 call(session, key, req, LmdEmbedReply, timeout=5.0)
                 times[name].append(time.perf_counter() - t0)
-        thru = {name: _throughput(s, key, encode(req), a.n, a.window) for name, s in sessions.items()}
+        thru = {name: _throughput(s, key, encode(req), n, window) for name, s in sessions.items()}
         p50 = {k: statistics.median(v) * 1e6 for k, v in times.items()}
         p99 = {k: float(np.percentile(v, 99)) * 1e6 for k, v in times.items()}
         p50_ratio[size] = p50["secure"] / p50["plain"]
@@ -129,6 +131,23 @@ def main() -> None:
         session.close()
     stop.set()
     proc.join(10)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and profile")
+    ap.add_argument("--window", type=int, default=16, help="calls in flight in the throughput runs")
+    ap.add_argument("--shm", choices=["on", "off", "both"], default="both",
+                    help="shared memory on both sides (one host), off (as between hosts), or both runs (default)")
+    a = ap.parse_args()
+    from services.mesh import secure
+
+    creds = Path(tempfile.mkdtemp(prefix="bench-tls-")) / "out"
+    subprocess.run(["bash", str(ROOT / "deploy" / "certs" / "make_certs.sh"), "--out", str(creds), secure.OPERATOR, "embedding"],
+                   check=True, capture_output=True, timeout=60)
+    for shm in {"on": [True], "off": [False], "both": [True, False]}[a.shm]:
+        run(a.n, a.window, creds, shm)
+    shutil.rmtree(creds.parent, ignore_errors=True)
 
 
 if __name__ == "__main__":
