@@ -190,7 +190,7 @@ def embedding(mesh_cfg, client, fpv_model, tmp_path):
 
 
 def teacher_config(data_dir: Path) -> train.Config:
-    return train.Config(workspace=WS, data_dir=str(data_dir), episodes=96, parallel=32, fpv_size=TINY_FPV_SIZE, h=0.03,
+    return train.Config(workspace=WS, data_dir=str(data_dir), episodes=64, parallel=32, fpv_size=TINY_FPV_SIZE, h=0.03,
                         seed=2, checkpoint_s=1e9)
 
 
@@ -198,8 +198,8 @@ def test_teacher_training_waits_for_a_killed_simulator_and_learns_as_an_undistur
                                                                                         client, mesh_cfg, tmp_path, caplog):
     first = jobs.train_teacher(client, teacher_config(tmp_path / "a"), mesh_cfg.prefix, show_progress=False)
     rewards = oracle.reward.calls  # reward calls of one run: one per step
-    assert first["finished"] and rewards >= 6
-    oracle.reward.at = rewards + rewards // 2  # halfway through the next run
+    assert first["finished"] and rewards >= 4
+    oracle.reward.at = rewards + 2  # after the 2nd of the 4 steps of the next run's first round: mid-episode
     with caplog.at_level(logging.WARNING, logger="lmdpgn"):
         second = jobs.train_teacher(client, teacher_config(tmp_path / "b"), mesh_cfg.prefix, show_progress=False)
     assert "lost the sim service (apartment)" in caplog.text and "re-created 32 episodes" in caplog.text

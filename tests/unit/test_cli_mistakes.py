@@ -208,10 +208,10 @@ def test_up_with_a_misspelt_workspace_says_so_before_starting_anything(capsys):
     assert code == 2 and "unknown workspace 'intel_lb' (did you mean 'intel_lab'?)" in line
 
 
-def test_serve_with_an_unknown_workspace_is_one_sentence_and_exit_code_2():
-    done = lmdpgn("serve", "sim", "--workspace", "hose", "--connect", f"tcp/127.0.0.1:{free_port()}")
-    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
-    assert done.returncode == 2 and lines == [ln for ln in lines if ln.startswith("lmdpgn: unknown workspace 'hose'")]
+def test_serve_with_an_unknown_workspace_is_one_sentence_and_exit_code_2(monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_name_process", lambda service: None)  # this is pytest's process: keep its name
+    code, line = run(["serve", "sim", "--workspace", "hose", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
+    assert code == 2 and line.startswith("lmdpgn: unknown workspace 'hose'")
 
 
 @pytest.mark.skipif(shutil.which("pgrep") is None, reason="no pgrep here")
