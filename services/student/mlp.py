@@ -22,6 +22,11 @@ def build_mlp(d_in: int = 50, hidden: tuple[int, ...] = (2048, 1024), n_out: int
     return nn.Sequential(*layers)
 
 
+def input_dim(model: nn.Module) -> int:
+    """Length of the descriptor the MLP takes (its first layer's inputs)."""
+    return next(m.in_features for m in model.modules() if isinstance(m, nn.Linear))
+
+
 def kl_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
     """Mean KL(target || softmax(logits)) over the batch, in nats; 0 where the student equals the target.
 

@@ -30,7 +30,7 @@ from services.mesh.runtime import (
     ask,
     wait_for_signal,
 )
-from services.student.mlp import act, canonical_probs
+from services.student.mlp import act, canonical_probs, input_dim
 from services.student.train import StudentError, load_student, student_path
 
 log = logging.getLogger("lmdpgn.student")
@@ -76,7 +76,12 @@ class Student:
             raise ServiceError(code, f"the embedding service refused the local maps: {exc.error.message}", "local_maps") from None
         except NoReply:
             raise ServiceError("not_ready", "no embedding service answers: start `lmdpgn serve embedding`") from None
-        probs = canonical_to_robot_actions(canonical_probs(model, r.rre.to_numpy()), np.asarray(r.phi_deg, dtype=np.float64))
+        descriptors = r.rre.to_numpy()
+        if descriptors.ndim != 2 or descriptors.shape[1] != input_dim(model):  # artefacts of two trainings
+            raise ServiceError("not_ready", f"student {self.name!r} of {workspace!r} takes {input_dim(model)}-dim local map "
+                               f"descriptors but the embedding service answers {descriptors.shape[1:]}: retrain it with "
+                               f"`lmdpgn train student --workspace {workspace} --name {self.name}`")
+        probs = canonical_to_robot_actions(canonical_probs(model, descriptors), np.asarray(r.phi_deg, dtype=np.float64))
         actions, p = act(probs, safe)
         return StudentActReply(actions=actions.tolist(), probs=NDArray.of(p))
 

@@ -172,3 +172,22 @@ def test_true_a_float_or_a_string_for_an_integer_field_is_bad_request_naming_it_
     (r,) = replies(mesh, raw_key(mesh, keys.SIM_RESET), msgpack.packb(wire, use_bin_type=True))
     err = decode_error(r.err.payload.to_bytes())
     assert (err.code, err.field) == (ErrorCode.bad_request, "count"), err
+
+
+def test_a_student_trained_on_another_descriptor_length_is_not_ready_naming_the_retrain_command(mesh):
+    # artefacts of two trainings: the student's MLP takes a descriptor the embedding no longer gives
+    from services.student.mlp import build_mlp, input_dim
+    from services.student.train import FORMAT, load_student, save_student, student_path
+
+    path = student_path(mesh.data_dir, WS, STUDENT)
+    right, meta = load_student(path, WS)
+    wrong = input_dim(right) + 1
+    save_student(path, build_mlp(wrong), {**meta, "format": FORMAT, "d_in": wrong})
+    try:
+        request = StudentActRequest(local_maps=Image(format="raw", array=NDArray.of(np.zeros((1, 51, 51, 3), np.uint8))),
+                                    safe=NDArray.of(SAFE))
+        (r,) = replies(mesh, raw_key(mesh, keys.STUDENT_ACT), encode(request), timeout=30.0)
+        err = decode_error(r.err.payload.to_bytes())
+        assert err.code == ErrorCode.not_ready and f"lmdpgn train student --workspace {WS} --name {STUDENT}" in err.message
+    finally:
+        save_student(path, right, meta)

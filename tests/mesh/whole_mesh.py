@@ -7,7 +7,8 @@ each service's ``main`` wires them, over tiny models written into a data folder.
   (``tiny_lmd_model``: one map per cell, one epoch, width 8);
 - teacher: a table of 16 random centres over 600-dim states (``NNQL.from_arrays``);
 - distill: a store of 24 samples of 6 places;
-- student ``mlp``: the untrained MLP (its answers are not the point here, their shape is);
+- student ``mlp``: the untrained MLP over the tiny LMD classifier's descriptor (its answers are not
+  the point here, their shape is);
 - evaluate: the evaluator, its planner timeout 1.5 s.
 
 Used by the error-code tests and the fuzz test (tests/mesh/test_error_codes.py, test_fuzz.py).
@@ -56,6 +57,8 @@ def tiny_lmd_model(data_dir: Path) -> Path:
 
 def write_models(data_dir: Path, fpv_model: Path, lmd_model: Path) -> None:
     """The files every service reads, under ``data_dir``."""
+    import torch
+
     from services.distill.store import KdStore, store_path
     from services.embedding.artefacts import artefact_path
     from services.student.mlp import build_mlp
@@ -77,8 +80,9 @@ def write_models(data_dir: Path, fpv_model: Path, lmd_model: Path) -> None:
         t = rng.random(NUM_ACTIONS).astype(np.float32)
         store.add(f"kd-0-{i // 4}", i % 4, base[i % 6], float(rng.uniform(-180, 180)), t / t.sum(), rng.random(NUM_ACTIONS) < 0.6)
     store.save(store_path(data_dir, WS))
-    save_student(student_path(data_dir, WS, STUDENT), build_mlp(),
-                 {"format": FORMAT, "workspace": WS, "name": STUDENT, "d_in": 50})
+    d_in = int(torch.load(lmd_model, map_location="cpu", weights_only=True)["meta"]["n_classes"])  # the descriptor's length
+    save_student(student_path(data_dir, WS, STUDENT), build_mlp(d_in),
+                 {"format": FORMAT, "workspace": WS, "name": STUDENT, "d_in": d_in})
 
 
 @contextmanager
