@@ -180,6 +180,8 @@ def table(rows: list[dict]) -> str:
         lo, hi = r["success_ci95"]
         steps = f"{r['steps']:,}" if r["steps"] else "0"
         wall = f"{r['train_seconds']:,.0f} s" if r["train_seconds"] is not None else "-"
+        if r.get("cpu_seconds") is not None:
+            wall += f" ({r['cpu_seconds']:,.0f} s CPU)"
         out.append(f"| {r['workspace']} | {r['method']} | {steps} | {100 * r['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] "
                    f"| {r['spl']:.3f} | {wall} | {r['notes']} |")
     return "\n".join(out)
@@ -284,14 +286,14 @@ def main() -> int:
                 m = metas[p]
                 kind = "first-person images" if m["observation"] == "fpv" else "local maps"
                 row = {"method": f"PPO, {kind}", "steps": m["env_steps"], "train_seconds": m["train_seconds"],
-                       "notes": f"{p}, {m['episodes']:,} training episodes"}
+                       "cpu_seconds": m.get("cpu_seconds"), "notes": f"{p}, {m['episodes']:,} training episodes"}
             rows.append({"workspace": ws, "planner": p, **row, **{k: s[k] for k in ("success_rate", "success_ci95", "spl",
                                                                                     "episodes", "seed")}})
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "compare.json").write_text(json.dumps({"rows": rows, "not_run": not_run, "episodes": a.episodes,
                                                       "seed": a.seed}, indent=1))
     with open(out_dir / "compare.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["workspace", "method", "planner", "steps", "train_seconds", "success_rate",
+        w = csv.DictWriter(fh, fieldnames=["workspace", "method", "planner", "steps", "train_seconds", "cpu_seconds", "success_rate",
                                            "ci_low", "ci_high", "spl", "episodes", "seed", "notes"])
         w.writeheader()
         for r in rows:

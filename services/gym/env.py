@@ -200,6 +200,7 @@ class _Common:
         if backend is not None:
             backend.close()
             self.backend = None
+        self.closed = True
 
 
 class PointNavEnv(_Common, gymnasium.Env):

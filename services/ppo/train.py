@@ -29,7 +29,7 @@ when scored it takes its most probable safe action (services/ppo/policy.py).
 Files
 -----
 The model, ``{data_dir}/models/{ws}/ppo-{name}.zip``, and its metadata, ``ppo-{name}.json``
-(environment steps, wall time, Config), written atomically; the learning curve (success of the
+(environment steps, wall and CPU time, Config), written atomically; the learning curve (success of the
 training episodes that ended in each rollout, against environment steps) as ``curve.csv`` and
 ``curve.png`` in ``{data_dir}/runs/{run}/``, as the teacher's.
 """
@@ -160,7 +160,7 @@ def train(config: Config, progress: Callable[[int, dict], None] | None = None, *
              config.steps, config.n_envs)
     log.info("config %s", dataclasses.asdict(config))
     env = make_env(config, **mesh)
-    t_start = time.monotonic()
+    t_start, cpu_start = time.monotonic(), time.process_time()
 
     class Curve(BaseCallback):
         """One curve row per rollout: the training episodes that ended in it."""
@@ -207,23 +207,25 @@ def train(config: Config, progress: Callable[[int, dict], None] | None = None, *
             model.learn(total_timesteps=config.steps, callback=curve)
     finally:
         env.close()
-    seconds = time.monotonic() - t_start
+    seconds, cpu_seconds = time.monotonic() - t_start, time.process_time() - cpu_start
     buf = io.BytesIO()
     model.save(buf)
     write_atomic(config.model_path, lambda f: f.write(buf.getvalue()))
     last = curve.rows[-1] if curve.rows else {"success_rate": 0.0}
     meta = {"format": FORMAT, "workspace": config.workspace, "name": config.name, "observation": config.observation,
             "fpv_size": config.fpv_size, "local_map_size": config.local_map_size, "env_steps": int(model.num_timesteps),
-            "episodes": curve.episodes, "train_seconds": round(seconds, 2), "run_name": name,
-            "final_train_success": last["success_rate"], "config": dataclasses.asdict(config)}
+            "episodes": curve.episodes, "train_seconds": round(seconds, 2), "cpu_seconds": round(cpu_seconds, 2),
+            "run_name": name, "final_train_success": last["success_rate"], "config": dataclasses.asdict(config)}
     write_atomic(meta_path(config.data_dir, config.workspace, config.name),
                  lambda f: f.write(json.dumps(meta, indent=1).encode()))
-    plot_curve(run_dir / "curve.csv", run_dir / "curve.png", f"PPO from {config.observation}, {config.workspace}, seed {config.seed}")
-    log.info("trained %s: %d steps, %d episodes, %.0f s -> %s", name, model.num_timesteps, curve.episodes, seconds,
-             config.model_path)
+    plot_curve(run_dir / "curve.csv", run_dir / "curve.png",
+               f"PPO from {config.observation}, {config.workspace}, seed {config.seed}")
+    log.info("trained %s: %d steps, %d episodes, %.0f s (%.0f s CPU) -> %s", name, model.num_timesteps, curve.episodes,
+             seconds, cpu_seconds, config.model_path)
     return {"workspace": config.workspace, "name": config.name, "observation": config.observation,
             "env_steps": int(model.num_timesteps), "episodes": curve.episodes, "train_seconds": round(seconds, 2),
-            "final_train_success": last["success_rate"], "model": str(config.model_path), "run_dir": str(run_dir)}
+            "cpu_seconds": round(cpu_seconds, 2), "final_train_success": last["success_rate"],
+            "model": str(config.model_path), "run_dir": str(run_dir)}
 
 
 def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
