@@ -195,8 +195,9 @@ def fit_classifier(model: nn.Module, data, *, epochs: int, batch_size: int, lr: 
         y_all = torch.from_numpy(np.asarray(labels, dtype=np.int64))
         n = len(y_all)
         if opt is None:
-            # OneCycleLR divides by its warm-up length, pct_start * steps - 1: under 4 steps it is 0
-            steps = max(4, epochs * ((n + batch_size - 1) // batch_size))
+            # OneCycleLR divides by its warm-up length, pct_start * steps - 1: at exactly 4 steps it
+            # is 0 (1-3 and 5+ work); at least 8 keeps it >= 1 for any short run
+            steps = max(8, epochs * ((n + batch_size - 1) // batch_size))
             opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
             sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.25)
         model.train()
