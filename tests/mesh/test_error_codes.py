@@ -51,8 +51,9 @@ def mesh(module_router, fpv_model, tmp_path_factory):
 
 
 def raw_key(mesh, ep: keys.Endpoint, **params: str) -> str:
-    """The key with parameters put in unchecked (what a careless or hostile client can send)."""
-    fill = {"workspace": WS, "name": STUDENT, **params}
+    """The key with parameters put in unchecked (what a careless or hostile client can send); an
+    ``instance`` is the simulator's (``sim/{ws}/at/{instance}/...``)."""
+    fill = {"workspace": WS, "name": STUDENT, "instance": mesh.services["sim"].instance, **params}
     return f"{mesh.prefix}/" + ep.template.format(**{p: fill[p] for p in ep.params})
 
 
@@ -79,7 +80,8 @@ def test_a_key_parameter_that_cannot_go_into_a_key_is_bad_request_naming_it(mesh
     for r in got:
         assert r.err is not None, f"{ep.template} answered {bad!r}"
         err = decode_error(r.err.payload.to_bytes())
-        assert (err.code, err.field) == (ErrorCode.bad_request, "workspace"), err
+        # `**` spans chunks: it also reaches keys of another form (sim/{ws}/at/{instance}/info), named `key`
+        assert err.code == ErrorCode.bad_request and err.field in (("workspace", "key") if bad == "**" else ("workspace",)), err
 
 
 def test_a_dot_dot_workspace_builds_no_path_to_the_file_above_the_models(mesh):

@@ -62,6 +62,7 @@ from protocol.sim import (
 from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest, RanksRequest
 from services.mesh.config import MeshConfig
+from services.mesh.table import by_segment
 from tests.mesh.whole_mesh import (
     SERVICES,
     STUDENT,
@@ -98,26 +99,26 @@ def _png(side: int) -> Image:
     return Image(format="png", png=buf.tobytes())
 
 
-def valid_requests() -> dict[str, list]:
-    """Endpoint template -> valid, cheap requests (the bases that are mutated)."""
+def valid_requests() -> dict[type, list]:
+    """Request model -> valid, cheap requests (the bases that are mutated), for every endpoint that
+    takes that model (a simulator replica's ``sim/{ws}/at/{instance}/...`` included)."""
     states = NDArray.of(np.random.default_rng(0).dirichlet(np.ones(600) * 0.05, 1).astype(np.float32))
     return {
-        keys.HEALTH.template: [HealthRequest()],
-        keys.SIM_INFO.template: [InfoRequest(include_grid=False)],
-        keys.SIM_RESET.template: [ResetRequest(count=1, seed=3, observe=SMALL),
-                                  ResetRequest(count=1, starts=[POSE], tag="fz2", observe=SMALL)],
-        keys.SIM_STEP.template: [StepRequest(episodes=[STEP_EPISODE], actions=[1], observe=SMALL)],
-        keys.SIM_RENDER.template: [RenderRequest(poses=NDArray.of(np.array([[4.0, 1.0, 30.0]])), observe=SMALL)],
-        keys.ORACLE_DISTANCE.template: [DistanceRequest(poses=[POSE])],
-        keys.ORACLE_REWARD.template: [RewardRequest(transitions=[Transition(before=POSE, after=Pose(x=4.5, y=1.0, psi=0.0))])],
-        keys.ORACLE_BEST_ACTION.template: [BestActionRequest(poses=[POSE])],
-        keys.EMBED_FPV.template: [FpvEmbedRequest(images=_rgb(1, 32), k=5), FpvEmbedRequest(images=_png(32))],
-        keys.EMBED_LMD.template: [LmdEmbedRequest(maps=_rgb(1, 51)), LmdEmbedRequest(maps=_png(51), k=3)],
-        keys.TEACHER_RANKS.template: [RanksRequest(states=states, safe=SAFE), RanksRequest(images=_rgb(1, 32), safe=SAFE)],
-        keys.TEACHER_ACT.template: [ActRequest(states=states, safe=SAFE), ActRequest(images=_png(32), safe=SAFE)],
-        keys.KD_DATASET.template: [DatasetRequest(offset=0, limit=4)],
-        keys.STUDENT_ACT.template: [StudentActRequest(local_maps=_rgb(1, 51), safe=SAFE)],
-        keys.EVAL_SCORE.template: [ScoreRequest(planner="random", episodes=1, step_limit=2, fpv_size=16, trajectories=1)],
+        HealthRequest: [HealthRequest()],
+        InfoRequest: [InfoRequest(include_grid=False)],
+        ResetRequest: [ResetRequest(count=1, seed=3, observe=SMALL), ResetRequest(count=1, starts=[POSE], tag="fz2", observe=SMALL)],
+        StepRequest: [StepRequest(episodes=[STEP_EPISODE], actions=[1], observe=SMALL)],
+        RenderRequest: [RenderRequest(poses=NDArray.of(np.array([[4.0, 1.0, 30.0]])), observe=SMALL)],
+        DistanceRequest: [DistanceRequest(poses=[POSE])],
+        RewardRequest: [RewardRequest(transitions=[Transition(before=POSE, after=Pose(x=4.5, y=1.0, psi=0.0))])],
+        BestActionRequest: [BestActionRequest(poses=[POSE])],
+        FpvEmbedRequest: [FpvEmbedRequest(images=_rgb(1, 32), k=5), FpvEmbedRequest(images=_png(32))],
+        LmdEmbedRequest: [LmdEmbedRequest(maps=_rgb(1, 51)), LmdEmbedRequest(maps=_png(51), k=3)],
+        RanksRequest: [RanksRequest(states=states, safe=SAFE), RanksRequest(images=_rgb(1, 32), safe=SAFE)],
+        ActRequest: [ActRequest(states=states, safe=SAFE), ActRequest(images=_png(32), safe=SAFE)],
+        DatasetRequest: [DatasetRequest(offset=0, limit=4)],
+        StudentActRequest: [StudentActRequest(local_maps=_rgb(1, 51), safe=SAFE)],
+        ScoreRequest: [ScoreRequest(planner="random", episodes=1, step_limit=2, fpv_size=16, trajectories=1)],
     }
 
 
@@ -357,9 +358,12 @@ def mesh(module_router, fpv_model, tmp_path_factory):
 
 
 def key_of(mesh, ep: keys.Endpoint, params: dict) -> str:
+    """The endpoint's key with ``params`` put in unchecked; an ``instance`` not given is the one of the
+    service the key belongs to (health: ``service``; else the first key segment's service)."""
     fill = {"workspace": WS, "name": STUDENT, "service": "sim", **params}
-    if ep is keys.HEALTH and "instance" not in params:
-        fill["instance"] = mesh.services[fill["service"]].instance
+    if "instance" not in params:
+        owner = fill["service"] if ep is keys.HEALTH else by_segment(ep.template.split("/")[0]).name
+        fill["instance"] = mesh.services[owner].instance if owner in mesh.services else "nobody"
     return f"{mesh.prefix}/" + ep.template.format(**{p: fill[p] for p in ep.params})
 
 
@@ -384,7 +388,7 @@ def outcomes(mesh, ep: keys.Endpoint, key: str, payload: bytes) -> list[str]:
 
 
 def prepare(mesh, ep: keys.Endpoint) -> None:
-    if ep is keys.SIM_STEP:  # an episode that does not end while it is fuzzed
+    if ep.request is StepRequest:  # an episode that does not end while it is fuzzed
         reset = ResetRequest(count=1, tag="fz", step_limit=10_000, observe=SMALL)
         assert outcomes(mesh, keys.SIM_RESET, key_of(mesh, keys.SIM_RESET, {}), encode(reset)) == ["ok"]
 
@@ -446,14 +450,14 @@ def summary(counts: dict[str, Counter], seconds: float) -> str:
 def test_every_query_endpoint_answers_fuzzed_payloads_without_internal_and_keeps_serving(mesh, caplog, capsys):
     caplog.set_level(logging.WARNING)
     bases = valid_requests()
-    assert {ep.template for ep in FUZZED} <= set(bases), "an available endpoint has no valid request here"
+    assert {ep.request for ep in FUZZED} <= set(bases), "an available endpoint has no valid request here"
     counts: dict[str, Counter] = {}
     problems: list[str] = []
     t0 = time.monotonic()
     for ep in FUZZED:
         prepare(mesh, ep)
-        fuzz_endpoint(mesh, ep, bases[ep.template], counts.setdefault(ep.template, Counter()), problems)
-        for base in bases[ep.template]:  # and the endpoint still answers a valid request
+        fuzz_endpoint(mesh, ep, bases[ep.request], counts.setdefault(ep.template, Counter()), problems)
+        for base in bases[ep.request]:  # and the endpoint still answers a valid request
             got = outcomes(mesh, ep, key_of(mesh, ep, {}), encode(base))
             if got != ["ok"]:
                 problems.append(f"{ep.template}: a valid request after the fuzzing got {got}")
