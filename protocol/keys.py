@@ -122,6 +122,12 @@ SIM_RESET = Endpoint("sim/{workspace}/reset", "query", sim.ResetRequest, sim.Obs
 SIM_STEP = Endpoint("sim/{workspace}/step", "query", sim.StepRequest, sim.Observations, "apply one action to each of several episodes")
 SIM_RENDER = Endpoint("sim/{workspace}/render", "query", sim.RenderRequest, sim.RenderReply, "batched rendering of arbitrary poses, for data sets")
 SIM_POSE = Endpoint("sim/{workspace}/pose/{episode}", "publish", None, sim.PoseUpdate, "live pose of a running episode")
+# One simulator replica by its instance (the name in its token alive/sim/{instance}): an episode lives in the replica
+# that started it, so a client that spreads episodes over replicas asks each one its own (services/mesh/replicas.py).
+# A literal 'at' chunk, not '@{instance}': Zenoh's '@' chunks are verbatim, which no '*' of an ACL rule matches.
+SIM_AT_INFO = Endpoint("sim/{workspace}/at/{instance}/info", "query", sim.InfoRequest, sim.InfoReply, "workspace facts, from one simulator replica")
+SIM_AT_RESET = Endpoint("sim/{workspace}/at/{instance}/reset", "query", sim.ResetRequest, sim.Observations, "start episodes on one simulator replica")
+SIM_AT_STEP = Endpoint("sim/{workspace}/at/{instance}/step", "query", sim.StepRequest, sim.Observations, "step episodes of one simulator replica")
 
 ORACLE_DISTANCE = Endpoint("oracle/{workspace}/distance", "query", oracle.DistanceRequest, oracle.DistanceReply, "geodesic distances to the goal (training only)")
 ORACLE_REWARD = Endpoint("oracle/{workspace}/reward", "query", oracle.RewardRequest, oracle.RewardReply, "geodesic progress of transitions (training only)")
@@ -143,6 +149,7 @@ EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, 
 ENDPOINTS: list[Endpoint] = [
     ALIVE, HEALTH,
     SIM_INFO, SIM_RESET, SIM_STEP, SIM_RENDER, SIM_POSE,
+    SIM_AT_INFO, SIM_AT_RESET, SIM_AT_STEP,
     ORACLE_DISTANCE, ORACLE_REWARD, ORACLE_BEST_ACTION,
     EMBED_FPV, EMBED_LMD,
     TEACHER_RANKS, TEACHER_ACT,

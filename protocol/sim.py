@@ -62,8 +62,9 @@ class ObserveSpec(Value):
 
 
 class ResetRequest(Message):
-    """Start ``count`` episodes. Episode k of seed s has id '{s}-{k}' ('{tag}-{s}-{k}' with a tag)
-    and its own generator, seeded by (s, k) alone."""
+    """Start ``count`` episodes, k = first .. first + count - 1. Episode k of seed s has id '{s}-{k}'
+    ('{tag}-{s}-{k}' with a tag) and its own generator, seeded by (s, k) alone, so that simulator
+    replicas can each start a part of one seeded set (services/mesh/replicas.py)."""
 
     count: int = Field(1, ge=1, le=MAX_EPISODES, description="episodes to start; also count x side^2 x 3 bytes of each "
                        f"kind of image observed is at most {MAX_IMAGE_BATCH_BYTES} (protocol/limits.py)")
@@ -73,6 +74,7 @@ class ResetRequest(Message):
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
     tag: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.]+$",
                             description="namespaces the episode ids, so that clients using the same seed do not replace each other's episodes")
+    first: int = Field(0, ge=0, le=2**31 - 1, description="index k of the first episode started (its id and its generator)")
 
     @model_validator(mode="after")
     def _starts_match(self) -> "ResetRequest":

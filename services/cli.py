@@ -267,7 +267,9 @@ def _cmd_up(a):
 
     for w in a.workspace or []:
         check_name(w)  # a misspelt name is said now, not by a simulator that exits during start
-    started = processes.up(_cfg(a), a.workspace or DEFAULT_WORKSPACES, timeout=a.timeout)
+    services = None if a.sim_replicas == 1 else \
+        processes.default_services(a.workspace or DEFAULT_WORKSPACES, sim_replicas=a.sim_replicas)
+    started = processes.up(_cfg(a), a.workspace or DEFAULT_WORKSPACES, timeout=a.timeout, services=services)
     print(f"mesh up (started: {', '.join(started)})" if started else
           "mesh up: everything asked for was running already, and every workspace asked for is hosted")
     print(f"logs in {processes.RUN_DIR}/logs/")
@@ -612,6 +614,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    f"{' '.join(DEFAULT_WORKSPACES)}); on a running mesh a simulator is started for those not yet hosted")
     s.add_argument("--timeout", type=_float_range(1, 600), default=30.0,
                    help="seconds to wait for every service to be live (default 30, 1..600)")
+    s.add_argument("--sim-replicas", type=_int_range(1, 8), default=1, metavar="N",
+                   help="simulator processes serving the same workspaces (default 1, 1..8); clients spread episodes over them")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_up)
 

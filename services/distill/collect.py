@@ -21,6 +21,7 @@ from protocol.teacher import RanksRequest
 from services.distill import rollouts
 from services.distill.rollouts import Batch
 from services.mesh import retry
+from services.mesh.replicas import SpreadEpisodes
 from services.mesh.runtime import ask, publish
 
 log = logging.getLogger("lmdpgn.distill")
@@ -40,6 +41,11 @@ class MeshKdEnv:
     prefix: str | None = None
     timeout: float = 60.0
 
+    def __post_init__(self):
+        # episodes spread over the workspace's simulator replicas; a lost replica's are re-created
+        # on another (services/mesh/replicas.py); with one simulator, exactly its shared keys
+        self.sim = SpreadEpisodes(self.session, self.workspace, self.prefix, timeout=self.timeout)
+
     def _ask(self, endpoint, request):
         return ask(self.session, endpoint, request, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
 
@@ -55,10 +61,10 @@ class MeshKdEnv:
         return ObserveSpec(fpv=True, fpv_size=self.config.fpv_size, local_map=True, local_map_size=self.config.local_map_size)
 
     def reset(self, n, seed, step_limit) -> Batch:
-        return self._batch(self._ask(keys.SIM_RESET, ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec, tag=TAG)))
+        return self._batch(self.sim.reset(ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec, tag=TAG)))
 
     def step(self, ids, actions) -> Batch:
-        return self._batch(self._ask(keys.SIM_STEP, StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec)))
+        return self._batch(self.sim.step(StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec)))
 
     def ranks(self, fpv, safe):
         r = self._ask(keys.TEACHER_RANKS, RanksRequest(images=_raw(fpv), safe=NDArray.of(np.asarray(safe, dtype=bool))))

@@ -41,7 +41,7 @@ from protocol.sim import (
 from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
 from services.evaluate.metrics import summarise
-from services.mesh.replay import SimEpisodes
+from services.mesh.replicas import SpreadEpisodes
 from services.mesh.retry import ServiceLost, retrying, service_label
 from services.mesh.runtime import NoReply, RemoteError, ask
 
@@ -273,7 +273,7 @@ def batch_size(observe: ObserveSpec, batch: int | None = None) -> int:
     return max(1, min(MAX_BATCH, MAX_BATCH_BYTES // max(1, per_episode)))
 
 
-def _start_batches(sim: SimEpisodes, planner: Planner, episodes: int, seed: int, step_limit: int,
+def _start_batches(sim: SpreadEpisodes, planner: Planner, episodes: int, seed: int, step_limit: int,
                    batch: int) -> list[Observations]:
     """The first observations, one ``Observations`` per batch of episodes in episode order. When
     one batch holds them all the reset renders the images; else the reset renders none and each
@@ -310,7 +310,7 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
     """
     size = batch_size(planner.observe, batch)
     seen: set[str] = set()
-    sim = SimEpisodes(session, workspace, prefix, timeout=60.0, backoff=backoff, seen=seen)
+    sim = SpreadEpisodes(session, workspace, prefix, timeout=60.0, backoff=backoff, seen=seen)
     batches = _start_batches(sim, planner, episodes, seed, step_limit, size)
     starts = [s.pose for b in batches for s in b.states]
     shortest = distances(session, workspace, starts, prefix, backoff, seen)

@@ -45,12 +45,21 @@ def _running(pid: int) -> bool:
         return True
 
 
-def default_services(workspaces: list[str], data_dir: str | None = None) -> list[tuple[str, str, list[str]]]:
+def default_services(workspaces: list[str], data_dir: str | None = None,
+                     sim_replicas: int = 1) -> list[tuple[str, str, list[str]]]:
     """(process name, service name on the mesh, lmdpgn arguments) of every service ``up`` starts,
     from the service table (services/mesh/table.py), in its order; with ``data_dir``, each serves
-    that folder (``--data-dir``; the simulator and the oracle ignore it)."""
+    that folder (``--data-dir``; the simulator and the oracle ignore it). ``sim_replicas`` > 1 adds
+    simulators ``sim-2`` .. ``sim-N`` of the same workspaces (services/mesh/replicas.py)."""
     extra = ["--data-dir", data_dir] if data_dir else []
-    return [(r.name, r.name, ["serve", r.name, *r.up_args(list(workspaces)), *extra]) for r in table.SERVICES if r.in_up]
+    out = []
+    for r in table.SERVICES:
+        if r.in_up:
+            args = ["serve", r.name, *r.up_args(list(workspaces)), *extra]
+            out.append((r.name, r.name, args))
+            if r.name == "sim":
+                out += [(f"sim-{k}", "sim", args) for k in range(2, sim_replicas + 1)]
+    return out
 
 
 def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: Path = RUN_DIR,
@@ -73,10 +82,11 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
     try:
         for name, svc, args in plan:
             pid_file = run_dir / f"{name}.pid"
+            pid = None
             if not (pid_file.exists() and _running(int(pid_file.read_text()))):
                 if name == "router" and _foreign_router(cfg):
                     continue  # a router `up` did not start serves the port: join it
-                _spawn(name, exe + args, run_dir)
+                pid = _spawn(name, exe + args, run_dir)
                 started.append(name)
             while session is None:  # the router must accept connections before anything else starts
                 try:
@@ -84,7 +94,9 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
                 except MeshUnreachable:
                     _check_alive_or_raise(name, run_dir, deadline, timeout)
                     time.sleep(0.05)
-            while svc not in {s for s, _ in alive(session, cfg.prefix, timeout=1.0)}:
+            # a replica's service is live already: wait for this process's own instance ({host}-{pid})
+            while not any(s == svc and (pid is None or name == svc or i.endswith(f"-{pid}"))
+                          for s, i in alive(session, cfg.prefix, timeout=1.0)):
                 _check_alive_or_raise(name, run_dir, deadline, timeout)
                 time.sleep(0.05)
         if any(n == "sim" for n, _, _ in plan) and "sim" not in started:  # a running mesh: host what it does not yet

@@ -28,6 +28,8 @@ from services.mesh.runtime import ask
 
 log = logging.getLogger("lmdpgn.replay")
 
+_AT = {keys.SIM_RESET: keys.SIM_AT_RESET, keys.SIM_STEP: keys.SIM_AT_STEP, keys.SIM_INFO: keys.SIM_AT_INFO}
+"""a workspace's shared endpoint -> the same at one replica's address"""
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
 REPLAY_BATCH = 1024
 """episodes per replayed step call (the most a StepRequest carries)"""
@@ -37,9 +39,15 @@ class SimEpisodes:
     """``reset``, ``step`` and ``render`` on one workspace's simulator, with waiting and replay."""
 
     def __init__(self, session, workspace: str, prefix: str | None = None, timeout: float = 60.0,
-                 backoff: tuple[float, ...] | None = None, stop=None, seen: set[str] | None = None):
+                 backoff: tuple[float, ...] | None = None, stop=None, seen: set[str] | None = None,
+                 instance: str | None = None, pick=None):
         """``backoff`` (default the process's), ``stop`` and ``seen`` (the job's services that have
-        answered, shared): as services/mesh/retry.py's ``retrying`` takes them."""
+        answered, shared): as services/mesh/retry.py's ``retrying`` takes them.
+
+        ``instance``: the simulator replica that holds these episodes (``sim/{ws}/at/{instance}/...``);
+        None asks the workspace's shared keys, whichever simulator serves them. ``pick(instance)``
+        (with an instance): the replica to go on with after a loss (the same one while it lives,
+        else another live one: the episodes are then re-created there)."""
         self.session = session
         self.workspace = workspace
         self.prefix = prefix
@@ -50,15 +58,34 @@ class SimEpisodes:
         self.seen = set() if seen is None else seen
         self.recoveries = 0
         """times the episodes were re-created"""
+        self.instance = instance
+        self.pick = pick
         self._reset: ResetRequest | None = None
         self._actions: dict[str, list[int]] = {}
 
     def _ask(self, endpoint, request):
-        return ask(self.session, endpoint, request, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+        if self.instance is None:
+            return ask(self.session, endpoint, request, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
+        return ask(self.session, _AT[endpoint], request, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace,
+                   instance=self.instance)
 
     def _retrying(self, fn, stateful: bool = False):
+        if self.pick is not None:  # after any loss: go on with a live replica, the episodes re-created there
+            return retrying(fn, self.what, seen=self.seen, recover=self._rehome, stateful=True, backoff=self.backoff,
+                            stop=self.stop)
         return retrying(fn, self.what, seen=self.seen, recover=self._recreate if self._reset is not None else None,
                         stateful=stateful, backoff=self.backoff, stop=self.stop)
+
+    def _rehome(self) -> None:
+        """Go on with the replica ``pick`` names (raises NoReply while none lives) and re-create the
+        episodes there, unless it is the one that still holds them."""
+        home = self.pick(self.instance)
+        if home != self.instance:
+            log.warning("simulator replica %s of %s is gone; its episodes go to replica %s", self.instance,
+                        self.workspace, home)
+            self.instance = home
+        if self._reset is not None:
+            self._recreate()
 
     def reset(self, req: ResetRequest) -> Observations:
         """Start episodes (a reset replaces episodes of the same ids, so asking again is safe); the

@@ -46,16 +46,19 @@ DEFAULT_DIR = "deploy/certs/out"
 DEFAULT_PORT = 7447
 TLS_DEFAULT_ENDPOINT = f"tls/127.0.0.1:{DEFAULT_PORT}"
 
+SIM_REPLICAS = (keys.SIM_AT_INFO, keys.SIM_AT_RESET, keys.SIM_AT_STEP)
+"""what a client that spreads episodes over simulator replicas asks (services/mesh/replicas.py)"""
 ASKS: dict[str, tuple[Endpoint, ...]] = {
     "sim": (),
     "oracle": (keys.SIM_INFO,),  # it learns each workspace from the simulator
     "embedding": (keys.SIM_INFO, keys.SIM_RENDER),  # `lmdpgn train embedding` renders its data sets
     "teacher": (keys.EMBED_FPV,  # the service embeds images; `lmdpgn train teacher` also rolls out episodes
-                keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.ORACLE_REWARD),  # (`lmdpgn ranks` is the operator's)
-    "distill": (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.TEACHER_RANKS, keys.EMBED_LMD),  # `lmdpgn distill`
+                keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.ORACLE_REWARD,  # (`lmdpgn ranks` is the operator's)
+                *SIM_REPLICAS),
+    "distill": (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.TEACHER_RANKS, keys.EMBED_LMD, *SIM_REPLICAS),  # `lmdpgn distill`
     "student": (keys.EMBED_FPV, keys.EMBED_LMD, keys.TEACHER_RANKS, keys.EVAL_SCORE, keys.KD_DATASET),
     "evaluate": (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.SIM_RENDER, keys.ORACLE_DISTANCE,
-                 keys.ORACLE_BEST_ACTION, keys.TEACHER_ACT, keys.STUDENT_ACT),
+                 keys.ORACLE_BEST_ACTION, keys.TEACHER_ACT, keys.STUDENT_ACT, *SIM_REPLICAS),
 }  # fmt: skip
 """the query endpoints each service (and the jobs run under its principal) calls, any workspace"""
 SUBSCRIBES: dict[str, tuple[Endpoint, ...]] = {"student": (keys.KD_SAMPLES,)}

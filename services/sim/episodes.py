@@ -173,8 +173,9 @@ class EpisodeTable:
             del self.episodes[k]
 
     def reset(self, n: int, seed: int, step_limit: int, start=None,
-              dist_range: tuple[float, float] | None = None, tag: str | None = None) -> list[Episode]:
-        """Start ``n`` episodes ``f"{seed}-{k}"`` (``f"{tag}-{seed}-{k}"`` with a tag), k = 0..n-1.
+              dist_range: tuple[float, float] | None = None, tag: str | None = None, first: int = 0) -> list[Episode]:
+        """Start ``n`` episodes ``f"{seed}-{k}"`` (``f"{tag}-{seed}-{k}"`` with a tag), k = first..first+n-1
+        (episode k is the same whatever ``first`` and ``n`` are: replicas start parts of one set).
 
         ``start``: None (random, per-episode generator), one pose (x m, y m, psi deg) for all,
         or n poses. A given start must be a pose where the disk fits.
@@ -186,7 +187,11 @@ class EpisodeTable:
             raise TableFull(f"reset of {n} episodes exceeds the table's cap of {self.max_live}")
         if step_limit < 1:
             raise InvalidRequest(f"step_limit must be >= 1, got {step_limit}")
-        rngs = [np.random.default_rng(np.random.SeedSequence([seed & (2**63 - 1), k])) for k in range(n)]
+        first = int(first)
+        if first < 0:
+            raise InvalidRequest(f"first must be >= 0, got {first}")
+        index = range(first, first + n)
+        rngs = [np.random.default_rng(np.random.SeedSequence([seed & (2**63 - 1), k])) for k in index]
         if start is None:
             sampler = self._sampler(dist_range)
             starts = np.concatenate([sampler.sample(1, g) for g in rngs])
@@ -206,11 +211,11 @@ class EpisodeTable:
         dists = geodesic.geodesic_distance(self.ws, self.field, starts)
         # a tag keeps two clients that use the same seed from replacing each other's episodes;
         # the generator depends on (seed, k) alone, so a tag changes ids, not trajectories
-        ids = [f"{tag}-{seed}-{k}" if tag else f"{seed}-{k}" for k in range(n)]
+        ids = [f"{tag}-{seed}-{k}" if tag else f"{seed}-{k}" for k in index]
         self._make_room(ids)
         out = []
         for k, (eid, g) in enumerate(zip(ids, rngs)):
-            ep = Episode(id=eid, seed=seed, index=k, rng=g, start=starts[k].copy(), pose=starts[k].copy(),
+            ep = Episode(id=eid, seed=seed, index=first + k, rng=g, start=starts[k].copy(), pose=starts[k].copy(),
                          step_limit=step_limit, start_distance_m=float(dists[k]))
             self.episodes.pop(eid, None)
             self.episodes[eid] = ep

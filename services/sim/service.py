@@ -174,7 +174,7 @@ class Simulator:
             check_within(h.ws, start, "starts")
         with h.lock:
             try:
-                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag)
+                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag, first=req.first)
             except episodes.InvalidRequest as exc:
                 raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
             except episodes.EpisodeError as exc:
@@ -185,7 +185,7 @@ class Simulator:
         # masks and images depend on the poses alone: made after the lock, so that steps go on
         states = states_of(poses, rows, motion.safe_mask(h.ws, poses))
         self._publish(h, workspace, states)
-        return observe(h, workspace, poses, states, req.observe, [req.seed, 0, 1])
+        return observe(h, workspace, poses, states, req.observe, [req.seed, req.first, 1])
 
     def step(self, req: StepRequest, workspace: str) -> Observations:
         h = self._get(workspace)
@@ -256,6 +256,11 @@ def serve_simulator(svc: Service, sim: Simulator) -> None:
         svc.serve(keys.SIM_RESET, sim.reset, workspace=name)
         svc.serve(keys.SIM_STEP, sim.step, workspace=name)
         svc.serve(keys.SIM_RENDER, sim.render, workspace=name)
+        # the same handlers at this replica's own address (the handler ignores the instance)
+        at = {"workspace": name, "instance": svc.instance}
+        svc.serve(keys.SIM_AT_INFO, lambda req, workspace, instance: sim.info(req, workspace), **at)
+        svc.serve(keys.SIM_AT_RESET, lambda req, workspace, instance: sim.reset(req, workspace), **at)
+        svc.serve(keys.SIM_AT_STEP, lambda req, workspace, instance: sim.step(req, workspace), **at)
 
 
 def main(cfg: MeshConfig, workspaces: list[str]) -> int:

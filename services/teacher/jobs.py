@@ -15,8 +15,14 @@ from protocol import keys
 from protocol.common import Image, NDArray, Pose
 from protocol.embedding import FpvEmbedRequest
 from protocol.oracle import RewardRequest, Transition
-from protocol.sim import InfoRequest, Observations, ObserveSpec, ResetRequest, StepRequest
-from services.mesh.replay import SimEpisodes
+from protocol.sim import (
+    InfoRequest,
+    Observations,
+    ObserveSpec,
+    ResetRequest,
+    StepRequest,
+)
+from services.mesh.replicas import SpreadEpisodes
 from services.mesh.retry import retrying, service_label
 from services.mesh.runtime import ask
 from services.teacher import train
@@ -57,7 +63,7 @@ class MeshEnv:
 
     def __post_init__(self):
         self.seen: set[str] = set()
-        self.sim = SimEpisodes(self.session, self.workspace, self.prefix, timeout=self.timeout, stop=self.stop, seen=self.seen)
+        self.sim = SpreadEpisodes(self.session, self.workspace, self.prefix, timeout=self.timeout, stop=self.stop, seen=self.seen)
         info = self._ask(keys.SIM_INFO, InfoRequest(), "sim")
         grid = info.grid.to_numpy()
         self.free_area_m2 = float((grid == 0).sum()) * info.resolution_m ** 2
@@ -132,9 +138,7 @@ def ranks_at(session, workspace: str, prefix: str | None = None, pose: tuple[flo
     from protocol.oracle import BestActionRequest
     from protocol.sim import RenderRequest
     from protocol.teacher import RanksRequest
-    from services.mesh.runtime import NoReply, RemoteError
-
-    from services.mesh.runtime import alive
+    from services.mesh.runtime import NoReply, RemoteError, alive
 
     # a service live now that goes silent (restarting) is waited for; an answer, not_ready
     # included (no model yet), is final; a service not live is said at once
