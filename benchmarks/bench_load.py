@@ -18,8 +18,9 @@ own Zenoh session, each sending its next request as soon as the last is answered
   and the descriptor).
 
 Printed per endpoint and client count: requests, errors, p50 and p99 round trip (ms) and
-throughput (requests/s); then the ratios 8 clients / 1 client. Every error is counted, and the
-run exits 1 if there was any.
+throughput (requests/s); then the ratios 8 clients / 1 client; then one client's ``sim/step``
+alone and while another client asks the largest render the limits allow, over and over (no
+starvation, issue 10 item 4). Every error is counted, and the run exits 1 if there was any.
 
     .venv/bin/python benchmarks/bench_load.py [--seconds 30] [--clients 8]
 """
@@ -97,6 +98,7 @@ def make_models(data_dir: Path) -> None:
 
     from services.core import motion
     from services.embedding import train_fpv, train_lmd
+    from services.embedding.artefacts import artefact_path, load_artefact
     from services.embedding.places import PlaceGrid
     from services.sim import localmap, render
     from services.sim.workspaces import load_workspace
@@ -117,7 +119,7 @@ def make_models(data_dir: Path) -> None:
     tiny = {"workspace": WS, "data_dir": str(data_dir), "epochs": 1, "per_class": 1, "val_per_class": 1, "threads": 1,
             "augment": False}
     train_fpv.train(train_fpv.Config(**tiny, width=8, image_size=FPV_SIZE), draw, grid, fits)
-    train_lmd.train(train_lmd.Config(**tiny, width=8), draw, grid, fits)
+    train_lmd.train(train_lmd.Config(**tiny, width=8, batch_size=16), draw, grid, fits)  # a few steps, not one
     rng = np.random.default_rng(0)
     centres = np.zeros((TEACHER_CENTRES, 600), np.float32)  # shaped as FPV embeddings: 1/r over 20 classes
     w = 1.0 / np.arange(1, 21)
@@ -126,7 +128,9 @@ def make_models(data_dir: Path) -> None:
     NNQL.from_arrays(centres, rng.normal(0, 1, (TEACHER_CENTRES, 13)).astype(np.float32)).save(
         teacher_path(data_dir, WS), {"workspace": WS, "episodes": 0})
     torch.manual_seed(0)
-    save_student(student_path(data_dir, WS, "mlp"), build_mlp(), {"format": FORMAT, "workspace": WS, "name": "mlp", "d_in": 50})
+    d_in = int(load_artefact(artefact_path(data_dir / "models", WS, "lmd"), WS, "lmd").meta["n_classes"])  # the LMD's length
+    save_student(student_path(data_dir, WS, "mlp"), build_mlp(d_in), {"format": FORMAT, "workspace": WS, "name": "mlp",
+                                                                      "d_in": d_in})
 
 
 # -- the clients -----------------------------------------------------------------------------------
@@ -189,10 +193,13 @@ class Client:
 def run_phase(cfg, endpoint: str, clients: int, seconds: float, inputs: dict) -> dict:
     """``clients`` clients on ``endpoint`` for ``seconds``: round trips (s) and errors."""
     pool = [Client(cfg, endpoint, 100 * clients + k, inputs) for k in range(clients)]
-    for c in pool:  # warm up: first-use loading in the services, and each client's connection
-        c.once()
     times: list[list[float]] = [[] for _ in pool]
     errors: list[list[str]] = [[] for _ in pool]
+    for k, c in enumerate(pool):  # warm up: first-use loading in the services, and each client's connection
+        try:
+            c.once()
+        except Exception as exc:  # noqa: BLE001 - counted and shown like the others
+            errors[k].append(f"{type(exc).__name__}: {exc}")
     start = threading.Barrier(len(pool) + 1)
     deadline = [0.0]
 
@@ -224,6 +231,44 @@ def run_phase(cfg, endpoint: str, clients: int, seconds: float, inputs: dict) ->
             "p50_ms": float(np.percentile(rt, 50) * 1e3) if rt.size else float("nan"),
             "p99_ms": float(np.percentile(rt, 99) * 1e3) if rt.size else float("nan"),
             "per_s": rt.size / wall}
+
+
+def starvation(cfg, seconds: float, inputs: dict) -> tuple[np.ndarray, np.ndarray, int]:
+    """One client's ``sim/step`` round trips (s) alone, then while another client renders the
+    largest render the limits allow (4096 poses, 64 px images and 51 px local maps) over and over;
+    and how many such renders were answered meanwhile."""
+    from protocol import keys, limits
+    from protocol.common import NDArray
+    from protocol.sim import ObserveSpec, RenderRequest
+    from services.mesh.runtime import ask
+
+    cheap, heavy = Client(cfg, "sim/step", 900, inputs), Client(cfg, "sim/step", 901, inputs)
+    poses = np.array(inputs["poses"])[np.arange(limits.MAX_BATCH) % len(inputs["poses"])]
+    request = RenderRequest(poses=NDArray.of(poses), observe=ObserveSpec())
+
+    def timed(until: float) -> list[float]:
+        out = []
+        while time.perf_counter() < until:
+            t0 = time.perf_counter()
+            cheap.once()
+            out.append(time.perf_counter() - t0)
+        return out
+
+    alone = timed(time.perf_counter() + seconds)
+    stop, renders = threading.Event(), [0]
+
+    def render_loop() -> None:
+        while not stop.is_set():
+            ask(heavy.session, keys.SIM_RENDER, request, timeout=120.0, prefix=PREFIX, workspace=WS)
+            renders[0] += 1
+    thread = threading.Thread(target=render_loop, daemon=True)
+    thread.start()
+    during = timed(time.perf_counter() + seconds)
+    stop.set()
+    thread.join(120.0)
+    cheap.close()
+    heavy.close()
+    return np.array(alone), np.array(during), renders[0]
 
 
 def inputs_for_clients() -> dict:
@@ -294,6 +339,11 @@ def main() -> int:
             for one, many in zip(rows[::2], rows[1::2]):
                 print(f"{one['endpoint']:<16} {many['p50_ms'] / one['p50_ms']:>6.2f} {many['p99_ms'] / one['p99_ms']:>6.2f} "
                       f"{many['per_s'] / one['per_s']:>6.2f}")
+            alone, during, renders = starvation(cfg, args.seconds, inputs)
+            print(f"\nsim/step, one client, while another renders the largest render ({renders} answered in {args.seconds:g} s):")
+            print(f"{'':<16} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
+            for label, rt in (("alone", alone), ("during renders", during)):
+                print(f"{label:<16} {np.percentile(rt, 50) * 1e3:>8.2f} {np.percentile(rt, 99) * 1e3:>8.2f} {rt.max() * 1e3:>8.1f}")
             total_errors = sum(r["errors"] for r in rows)
             print(f"errors: {total_errors}")
             return 1 if total_errors else 0
