@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -86,6 +87,12 @@ class Config:
     """torch CPU threads"""
     tag: str = ""
     """extra key of the data cache (e.g. a fingerprint of the workspace generator)"""
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "seed": (0, 2**63 - 1), "epochs": (1, 10_000), "batch_size": (1, 4096), "lr": (1e-8, 1), "weight_decay": (0, 1),
+        "cell_loss": (0, 100), "width": (1, 1024), "head_rows": (1, 16), "image_size": (16, 224), "per_class": (1, 10_000),
+        "val_per_class": (1, 10_000), "augment_p": (0, 1), "rre_k": (1, 600), "threads": (1, 256)}
+    """the range of each number on the command line (services/core/configs.py)"""
 
     @property
     def models_dir(self) -> str:

@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -114,6 +115,13 @@ class Config:
     """torch CPU threads"""
     tag: str = ""
     """extra key of the data cache (e.g. a fingerprint of the workspace generator)"""
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "seed": (0, 2**63 - 1), "epochs": (1, 10_000), "batch_size": (1, 4096), "lr": (1e-8, 1), "weight_decay": (0, 1),
+        "map_size": (11, 255), "per_class": (1, 10_000), "width": (1, 1024), "val_per_class": (1, 10_000),
+        "sector_deg": (1, 360), "r_min": (0, 1), "r_max": (0, 1), "step_deg": (0.1, 90), "smooth_deg": (0, 180),
+        "grid_long": (1, 100), "grid_short": (1, 100), "frame_bins": (1, 36), "rre_k": (1, 4096), "threads": (1, 256)}
+    """the range of each number on the command line (services/core/configs.py)"""
 
     @property
     def models_dir(self) -> str:

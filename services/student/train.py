@@ -16,6 +16,7 @@ import io
 import logging
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,11 @@ class Config:
     other core is busy serving the mesh)"""
     data_dir: str = "data"
     """models/{ws}/student-{name}.pt and runs/{run}/ go here"""
+
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "seed": (0, 2**63 - 1), "epochs": (1, 10_000), "patience": (0, 10_000), "batch_size": (1, 4096),
+        "lr": (1e-8, 1), "val_fraction": (0.01, 0.9), "threads": (1, 256)}
+    """the range of each number on the command line (services/core/configs.py)"""
 
     @property
     def model_path(self) -> Path:
