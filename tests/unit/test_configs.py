@@ -32,4 +32,4 @@ def test_every_flag_carries_its_field_docstring_and_default():
     p = argparse.ArgumentParser()
     add_config_args(p, train_fpv.Config)
     (action,) = [x for x in p._actions if x.dest == "epochs"]
-    assert "passes over the training data" in action.help and "(default 12)" in action.help
+    assert "passes over the training data" in action.help and "(default 12, 1..10000)" in action.help
