@@ -70,6 +70,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_nnql.py
 	$(BIN)/python benchmarks/bench_teacher.py
 	$(BIN)/python benchmarks/bench_load.py
+	$(BIN)/python benchmarks/bench_replicas.py
 
 clean: down
 	rm -rf $(VENV) run build *.egg-info .pytest_cache .hypothesis

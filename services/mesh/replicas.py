@@ -93,7 +93,8 @@ def merge(parts: list[tuple[list[int], Observations]], n: int, workspace: str) -
 
 class SpreadEpisodes:
     """``reset``, ``step`` and ``render`` of one workspace over its live simulator replicas (see the
-    module docstring); ``replicas`` caps how many are used (None: all)."""
+    module docstring); ``replicas`` caps how many are used (None: all; given, even one replica is
+    addressed by its instance, as a benchmark comparing 1 and 2 of the same live ones needs)."""
 
     def __init__(self, session, workspace: str, prefix: str | None = None, timeout: float = 60.0,
                  backoff: tuple[float, ...] | None = None, stop=None, seen: set[str] | None = None,
@@ -145,7 +146,8 @@ class SpreadEpisodes:
     def reset(self, req: ResetRequest) -> Observations:
         """Start the episodes of ``req``, spread over the live replicas (the earlier ones forgotten)."""
         live = self._live() if req.count > 1 else []
-        if len(live) <= 1:
+        # one replica: its shared keys, exactly as without replicas (unless a cap asks for addressing)
+        if len(live) == 0 or (len(live) == 1 and self.replicas is None):
             self.groups = [self.shared]
             obs = self.shared.reset(req)
             self._owner = {s.episode: 0 for s in obs.states}
