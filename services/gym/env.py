@@ -26,7 +26,7 @@ Observation = Literal["fpv", "local_map", "both"]
 BLOCK = 1024
 """episodes per simulator reset (the most one reset starts; ``lmdpgn eval`` draws its episodes from one)"""
 CHUNKS = (0, 16, 32, 64, 128, 256, 512, 1024)
-"""where an in-process backend's resets of a block end (episodes k mod 1024)"""
+"""where an in-process backend's resets of the first block end (episodes k)"""
 MAX_ENVS = 1024
 """episodes per vector step at most (the simulator steps at most 1024 per call)"""
 EVAL_STEP_LIMIT = 50
@@ -76,14 +76,15 @@ class EpisodeStream:
     A block's episodes are started lazily, without images, by simulator resets of the block's
     seed; the episodes taken are rendered at their start poses by the same renderer as every
     step. Episode k of a reset does not depend on how many the reset starts, so a backend whose
-    resets are cheap to repeat (in process) starts a block in growing chunks, 16, 32, ..., 1024
-    (``CHUNKS``: a single episode does not cost 1,024 start draws, 0.4 s here) and drops the part
-    of each reset it already had; a simulator service starts a block in one reset of ``BLOCK``.
+    resets are cheap to repeat (in process) starts the first block in growing chunks, 16, 32, ...,
+    1024 (``CHUNKS``: a single episode does not cost 1,024 start draws, 0.4 s here) and drops the
+    part of each reset it already had; later blocks, and every block of a simulator service, come
+    from one reset of ``BLOCK``.
     """
 
     def __init__(self, backend: Backend, seed: int, step_limit: int, tag: str):
         self.backend, self.seed, self.step_limit, self.tag = backend, int(seed), int(step_limit), tag
-        self.bounds = CHUNKS if getattr(backend, "cheap_resets", False) else (0, BLOCK)
+        self.first_bounds = CHUNKS if getattr(backend, "cheap_resets", False) else (0, BLOCK)
         self.next = 0
         """index k of the next episode to take"""
         self._chunk: tuple[int, int, Batch] | None = None
@@ -92,8 +93,9 @@ class EpisodeStream:
     def _chunk_of(self, k: int) -> tuple[int, int, Batch]:
         if self._chunk is None or not self._chunk[0] <= k < self._chunk[1]:
             j, r = divmod(k, BLOCK)
-            c = int(np.searchsorted(self.bounds, r, side="right")) - 1
-            lo, hi = self.bounds[c], self.bounds[c + 1]
+            bounds = self.first_bounds if j == 0 else (0, BLOCK)
+            c = int(np.searchsorted(bounds, r, side="right")) - 1
+            lo, hi = bounds[c], bounds[c + 1]
             b = self.backend.reset(hi, block_seed(self.seed, j), self.step_limit, f"{self.tag}.{j}.{c}")
             self.backend.drop(b.ids[:lo])
             self._chunk = (j * BLOCK + lo, j * BLOCK + hi, _rows(b, slice(lo, hi)))
