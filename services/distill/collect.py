@@ -120,5 +120,7 @@ def run_collection(session, config: rollouts.Config, prefix: str | None = None, 
 
     a = KdStore.open(config.data_dir, config.workspace).arrays()
     result["merged_samples"] = int(len(merge(a["lmd"], a["target"], a["safe"]).merged)) if len(a["step"]) else 0
-    result["interrupted"] = stop.is_set() and not result["finished"]
+    # a signal is a person's Ctrl-C (or a supervisor's SIGTERM): the command says it stopped (exit 3) even
+    # when the last round finished the work, so that a caller such as `lmdpgn demo` stops too
+    result["interrupted"] = stop.is_set()
     return result

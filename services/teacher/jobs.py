@@ -121,7 +121,9 @@ def train_teacher(session, config: train.Config, prefix: str | None = None, resu
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    result["interrupted"] = stop.is_set() and not result["finished"]
+    # a signal is a person's Ctrl-C (or a supervisor's SIGTERM): the command says it stopped (exit 3) even
+    # when the last round finished the work, so that a caller such as `lmdpgn demo` stops too
+    result["interrupted"] = stop.is_set()
     return result
 
 
