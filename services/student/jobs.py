@@ -11,6 +11,9 @@ from services.mesh.runtime import ask
 from services.student import train
 
 PAGE = 4096
+FIRST_PAGE_TIMEOUT_S = 300.0
+"""seconds for the first page: the transfer module merges the whole data set before it answers it (about
+30 s for 24,650 samples of 600 dims on an idle core here, and over 60 s on a loaded machine)"""
 
 
 def fetch_dataset(session, workspace: str, merged: bool = True, prefix: str | None = None,
@@ -18,8 +21,8 @@ def fetch_dataset(session, workspace: str, merged: bool = True, prefix: str | No
     """Every sample of ``kd/{ws}/dataset`` as arrays: lmd, target, safe (canonical frame), merged, ids."""
     rows, offset = [], 0
     for _ in range(max_pages):
-        page = ask(session, keys.KD_DATASET, DatasetRequest(offset=offset, limit=PAGE, merged=merged), timeout=60.0,
-                   prefix=prefix, workspace=workspace)
+        page = ask(session, keys.KD_DATASET, DatasetRequest(offset=offset, limit=PAGE, merged=merged),
+                   timeout=FIRST_PAGE_TIMEOUT_S if offset == 0 else 60.0, prefix=prefix, workspace=workspace)
         rows.extend(page.samples)
         if page.next_offset is None:
             break
