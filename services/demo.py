@@ -444,6 +444,9 @@ def main(cfg, opts: Options) -> int:
           f"logs in {run_dir}/logs/", flush=True)
     stages = Stages()
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # a process started in the background by a non-interactive shell inherits SIGINT ignored, and Python
+    # then leaves it so: the demo takes Ctrl-C itself, wherever it was started from
+    previous_sigint = signal.signal(signal.SIGINT, _raise_interrupt)
     started = False
     code = 0
     try:
@@ -508,6 +511,7 @@ def main(cfg, opts: Options) -> int:
             how = "`lmdpgn down`" if run_dir == Path("run") else f"SIGTERM to the pids in {run_dir}/*.pid"
             print(f"mesh left running (--keep): stop it with {how}", flush=True)
         signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_sigint)
         print(f"{time.monotonic() - stages.t0:7.1f} s  total", flush=True)
         logging.getLogger().removeHandler(handler)
         handler.close()

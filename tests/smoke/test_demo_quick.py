@@ -142,13 +142,19 @@ def test_the_quick_profile_trains_scores_every_planner_and_writes_the_report(dem
         assert (models / f).is_file(), f
 
 
-@pytest.mark.timeout(240)
-def test_ctrl_c_stops_every_service_the_demo_started(demo):
+@pytest.mark.timeout(300)
+def test_ctrl_c_stops_every_service_the_demo_started_and_keeps_the_finished_artefacts(demo, tmp_path):
+    from services.embedding.artefacts import artefact_path, load_artefact
+
     d = demo()
-    assert d.wait_line("mesh up", timeout=180), d.output
+    assert d.wait_line(f"{WS}: embedding", timeout=240), d.output  # the classifiers are finished, the teacher starts
     assert d.proc.poll() is None, d.output
     assert {name for name, _ in d.leftovers()} >= {"router", "sim", "evaluate"}, d.output
     d.proc.send_signal(signal.SIGINT)  # what Ctrl-C sends the foreground process (the services sit in their own sessions)
     assert d.wait(90) == 130, d.output
     assert d.leftovers() == [], d.output
     assert any("interrupted" in ln for ln in d.lines), d.output
+    models = tmp_path / "data" / "models"
+    for kind in ("fpv", "lmd"):  # written before the Ctrl-C: still there, whole
+        assert load_artefact(artefact_path(models, WS, kind), WS, kind).meta["kind"] == kind
+    assert not list((models / WS).glob("*.tmp")), "a half-written file was left behind"
