@@ -61,6 +61,10 @@ def observation_space(sight: Sight) -> spaces.Dict:
 def make_backend(workspace: str, sight: Sight, backend: str, **mesh: Any) -> Backend:
     """``inprocess`` (the plain modules; ``cache_dir`` for the geodesic field) or ``mesh``
     (``session``, ``connect``, ``prefix``, ``timeout``: services/gym/mesh.py)."""
+    unknown = set(mesh) - {"cache_dir", "session", "connect", "prefix", "timeout"}
+    if unknown:
+        raise TypeError(f"unexpected arguments {sorted(unknown)}: the backends take cache_dir (inprocess) and "
+                        "session, connect, prefix, timeout (mesh)")
     if backend == "inprocess":
         return InProcess(workspace, sight, cache_dir=mesh.get("cache_dir"))
     if backend == "mesh":
