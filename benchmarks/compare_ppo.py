@@ -25,8 +25,9 @@ teacher's plus the distillation's (one step per raw sample: the transfer module'
 are its environment steps. Besides these, the teacher and the student need their place
 classifiers, trained on labelled renders (no episodes): their number and training time are
 reported beside. Wall times are those recorded by each training on this machine (the teacher's and
-student's by the lead's runs; the distillation's collection time is not recorded in its data set
-and is left out).
+student's by the runs that made them). The distillation's collection time is not recorded in its
+data set: ``--measure-distill`` measures it by running the same collection again (the data set's
+own settings, the served teacher) into a scratch folder, and adds it to the student's.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import socket
 import sys
 import time
@@ -151,6 +153,32 @@ def start_mesh(workspaces: list[str], models_dir: Path, run_dir: Path):
     return cfg, ["router"] + [p[0] for p in plan]
 
 
+def measure_distill(cfg, workspaces: list[str], models_dir: Path, scratch: Path) -> dict[str, dict]:
+    """Run each workspace's distillation again, with its data set's settings, into ``scratch``: seconds and samples."""
+    import numpy as np
+
+    from services.distill import collect, rollouts
+    from services.mesh.config import open_session
+
+    out = {}
+    session = open_session(cfg)
+    try:
+        for ws in workspaces:
+            with np.load(models_dir / "kd" / ws / "samples.npz", allow_pickle=False) as z:
+                kd = json.loads(str(z["header"]))["meta"]
+            config = rollouts.Config(**{**kd["config"], "data_dir": str(scratch)})
+            shutil.rmtree(scratch / "kd" / ws, ignore_errors=True)  # a store there would be resumed, not redone
+            t = time.monotonic()
+            r = collect.run_collection(session, config, cfg.prefix, show_progress=False)
+            out[ws] = {"seconds": round(time.monotonic() - t, 1), "raw_samples": int(r["raw_samples"]),
+                       "recorded_samples": int(kd["teacher_queries"])}
+            print(f"  {ws:<10} distillation again: {r['raw_samples']} samples (the data set has {kd['teacher_queries']}) "
+                  f"in {out[ws]['seconds']:.0f} s", flush=True)
+    finally:
+        session.close()
+    return out
+
+
 def score_all(cfg, workspaces: list[str], ppo: dict, data_dir: Path, episodes: int, seed: int) -> list[dict]:
     from services.evaluate.episodes import evaluate, make_planner
     from services.mesh.config import open_session
@@ -234,6 +262,8 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200, as the README)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the test starts (default 1, as the README)")
     ap.add_argument("--no-train", action="store_true", help="score only the PPO models already in --data-dir")
+    ap.add_argument("--measure-distill", action="store_true",
+                    help="time the distillation by running it again into a scratch folder (the student's wall time)")
     ap.add_argument("--skip", nargs="*", default=[], metavar="WS:OBS:STEPS",
                     help="budgets not to train or score (e.g. house:fpv:1e6), reported as not run")
     a = ap.parse_args()
@@ -265,6 +295,7 @@ def main() -> int:
 
     cfg, names = start_mesh(a.workspaces, models_dir, out_dir / "run")
     try:
+        distill = measure_distill(cfg, a.workspaces, models_dir, out_dir / "kd-scratch") if a.measure_distill else {}
         scores = score_all(cfg, a.workspaces, ppo, data_dir, a.episodes, a.seed)
     finally:
         processes.down(out_dir / "run", names=names)
@@ -278,9 +309,15 @@ def main() -> int:
                 row = {"method": "random", "steps": 0, "train_seconds": None, "notes": "uniform over safe actions"}
             elif p in costs:
                 c = costs[p]
+                wall, detail = c["train_seconds"], c["detail"]
+                if p == "student:mlp" and ws in distill:
+                    d = distill[ws]
+                    wall += d["seconds"]
+                    detail = detail.replace("(distillation's time not recorded)",
+                                            f"+ distillation {d['seconds']:.0f} s (measured again: {d['raw_samples']} samples)")
                 row = {"method": "NNQL teacher" if p == "teacher" else "distilled student (MLP)", "steps": c["steps"],
-                       "train_seconds": c["train_seconds"],
-                       "notes": f"{c['detail']}; + classifier(s) on {c['classifier_renders']:,} labelled renders, "
+                       "train_seconds": wall,
+                       "notes": f"{detail}; + classifier(s) on {c['classifier_renders']:,} labelled renders, "
                                 f"{c['classifier_seconds']:,.0f} s"}
             else:
                 m = metas[p]
@@ -291,7 +328,7 @@ def main() -> int:
                                                                                     "episodes", "seed")}})
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "compare.json").write_text(json.dumps({"rows": rows, "not_run": not_run, "episodes": a.episodes,
-                                                      "seed": a.seed}, indent=1))
+                                                      "seed": a.seed, "distillation_again": distill}, indent=1))
     with open(out_dir / "compare.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["workspace", "method", "planner", "steps", "train_seconds", "cpu_seconds", "success_rate",
                                            "ci_low", "ci_high", "spl", "episodes", "seed", "notes"])
