@@ -50,6 +50,7 @@ def _server(endpoint: str, ready, stop) -> None:
         return LmdEmbedReply(phi_deg=[0.0], rre=arrays[int(workspace[1:])], top1=[0], k=1)
 
     svc.serve(keys.EMBED_LMD, handler)
+    svc.ready()
     ready.set()
     stop.wait(600)
     svc.close()

@@ -58,6 +58,7 @@ def _server(plain: str, tls: str, creds: str, zenoh_file: str | None, ready, sto
         cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding", config_file=zenoh_file)
         svc = Service(open_session(cfg), "embedding", instance="bench", prefix=PREFIX)
         svc.serve(keys.EMBED_LMD, handler)
+        svc.ready()
         held.append(svc)
     ready.set()
     stop.wait(900)

@@ -74,6 +74,7 @@ class Datasets:
 def serve_datasets(svc: Service, datasets: Datasets) -> None:
     datasets.on_new_workspace = lambda name: svc.workspaces.append(name)
     svc.serve(keys.KD_DATASET, datasets.dataset)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, data_dir: str = "data") -> int:

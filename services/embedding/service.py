@@ -130,6 +130,7 @@ def serve_embedder(svc: Service, embedder: Embedder) -> None:
     embedder.on_new_workspace = lambda name: svc.workspaces.append(name)
     svc.serve(keys.EMBED_FPV, embedder.fpv)
     svc.serve(keys.EMBED_LMD, embedder.lmd)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, data_dir: str = "data") -> int:

@@ -127,6 +127,7 @@ def serve_evaluator(svc: Service, evaluator: Evaluator) -> None:
     """Declare ``eval/{ws}/score`` (every workspace) on ``svc``."""
     evaluator.on_new_workspace = lambda ws: svc.workspaces.append(ws)
     svc.serve(keys.EVAL_SCORE, evaluator.score)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, data_dir: str = "data") -> int:

@@ -13,6 +13,7 @@ log = logging.getLogger("lmdpgn.router")
 def main(cfg: MeshConfig) -> int:
     session = open_session(cfg, mode="router")
     log.info("router listening on %s%s", cfg.endpoint_hint(), " (secure profile)" if cfg.secure else "")
-    with Service(session, "router", prefix=cfg.prefix):
+    with Service(session, "router", prefix=cfg.prefix) as svc:
+        svc.ready()
         wait_for_signal()
     return 0

@@ -160,9 +160,22 @@ class Service:
         self._publishers: list[zenoh.Publisher] = []
         self._endpoints: list[str] = []
         self._closed = False
+        self._token: zenoh.LivelinessToken | None = None
         self.serve(keys.HEALTH, self._health, key_expr=keys.HEALTH.key(self.prefix, service=self.service, instance=self.instance))
-        self._token = session.liveliness().declare_token(keys.ALIVE.key(self.prefix, service=self.service, instance=self.instance))
-        log.info("%s/%s up", self.service, self.instance)
+
+    def ready(self) -> None:
+        """Declare the instance live (``alive/{service}/{instance}``); call it after the last
+        ``serve``. Idempotent.
+
+        The token goes last because a client that sees it will query at once: declarations
+        travel in order on this session's link, so a router that shows the token already routes
+        every queryable declared before it. A token declared first left a window in which a
+        client found the service live and its endpoint unmatched (a CI failure, issue 9).
+        """
+        if self._token is None and not self._closed:
+            self._token = self.session.liveliness().declare_token(keys.ALIVE.key(self.prefix, service=self.service,
+                                                                                  instance=self.instance))
+            log.info("%s/%s up", self.service, self.instance)
 
     # -- serving -------------------------------------------------------------------------
     def serve(self, endpoint: Endpoint, handler: Callable[..., BaseModel], key_expr: str | None = None, workers: int = 1,
@@ -269,10 +282,11 @@ class Service:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._token.undeclare()
-        except Exception:
-            log.debug("token already gone", exc_info=True)
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                log.debug("token already gone", exc_info=True)
         for q in self._queryables:
             try:
                 q.undeclare()

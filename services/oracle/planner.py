@@ -80,8 +80,10 @@ def distances(ws: Workspace, field: np.ndarray, poses) -> np.ndarray:
 
 
 def reward(ws: Workspace, field: np.ndarray, before, after) -> np.ndarray:
-    """Geodesic progress d(before) - d(after), (N,) metres (positive = closer to the goal)."""
-    return distances(ws, field, before) - distances(ws, field, after)
+    """Geodesic progress d(before) - d(after), (N,) metres (positive = closer to the goal);
+    NaN where both poses are unreachable (inf - inf), which the service answers as 0."""
+    with np.errstate(invalid="ignore"):
+        return distances(ws, field, before) - distances(ws, field, after)
 
 
 def _ends(poses: np.ndarray, turns_deg: np.ndarray) -> np.ndarray:

@@ -135,6 +135,7 @@ def serve_oracle(svc: Service, oracle: Oracle) -> None:
     svc.serve(keys.ORACLE_DISTANCE, oracle.distance, workers=WORKERS)
     svc.serve(keys.ORACLE_REWARD, oracle.reward, workers=WORKERS)
     svc.serve(keys.ORACLE_BEST_ACTION, oracle.best_action, workers=WORKERS)
+    svc.ready()
 
 
 def main(cfg: MeshConfig) -> int:

@@ -261,6 +261,7 @@ def serve_simulator(svc: Service, sim: Simulator) -> None:
         svc.serve(keys.SIM_AT_INFO, lambda req, workspace, instance: sim.info(req, workspace), **at)
         svc.serve(keys.SIM_AT_RESET, lambda req, workspace, instance: sim.reset(req, workspace), **at)
         svc.serve(keys.SIM_AT_STEP, lambda req, workspace, instance: sim.step(req, workspace), **at)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, workspaces: list[str]) -> int:

@@ -89,6 +89,7 @@ class Student:
 def serve_student(svc: Service, student: Student) -> None:
     student.on_new_workspace = lambda ws: svc.workspaces.append(ws)
     svc.serve(keys.STUDENT_ACT, student.act, name=student.name)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, name: str = "mlp", data_dir: str = "data") -> int:

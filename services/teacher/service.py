@@ -118,6 +118,7 @@ def serve_teacher(svc: Service, teacher: Teacher) -> None:
     teacher.on_new_workspace = lambda name: svc.workspaces.append(name)
     svc.serve(keys.TEACHER_RANKS, teacher.ranks)
     svc.serve(keys.TEACHER_ACT, teacher.act)
+    svc.ready()
 
 
 def main(cfg: MeshConfig, data_dir: str = "data") -> int:

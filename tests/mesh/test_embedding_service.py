@@ -31,6 +31,7 @@ def mesh(router, mesh_cfg, tmp_path):
     sim_svc = Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix)
     sim_svc.serve(keys.SIM_INFO, sim.info, workspace=WS)
     sim_svc.serve(keys.SIM_RENDER, sim.render, workspace=WS)
+    sim_svc.ready()
     emb_svc = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
     emb = Embedder(tmp_path)
     serve_embedder(emb_svc, emb)

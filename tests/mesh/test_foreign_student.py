@@ -124,6 +124,7 @@ def mesh(tmp_path_factory):
     serve_datasets(distill, Datasets(folder))
     emb = Service(open_session(cfg), "embedding", prefix=cfg.prefix)
     emb.serve(keys.EMBED_LMD, fake_lmd)
+    emb.ready()
     session = open_session(cfg)
     err = folder / "student.err"
     with open(err, "wb") as fh:

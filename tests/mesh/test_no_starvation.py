@@ -189,6 +189,7 @@ def test_the_oracle_answers_a_learnt_workspace_while_the_simulator_does_not_desc
 
     with Service(open_session(mesh_cfg), "sim", instance="frozen", prefix=mesh_cfg.prefix) as frozen:
         frozen.serve(keys.SIM_INFO, frozen_info, workspace="frozen")
+        frozen.ready()
         wait_for(client, ["sim"], timeout=10.0, prefix=mesh_cfg.prefix)
         stalled_session = open_session(mesh_cfg)
 

@@ -44,6 +44,7 @@ def service(router, mesh_cfg):
     svc = Service(open_session(mesh_cfg), "oracle", instance="test-1", prefix=mesh_cfg.prefix)
     svc.serve(keys.ORACLE_DISTANCE, _distance)
     svc.serve(keys.SIM_RENDER, _render)
+    svc.ready()
     yield svc
     svc.close()
 
@@ -153,8 +154,38 @@ def test_liveliness_lists_the_service_and_wait_for_returns(service, client, mesh
     assert ("oracle", "test-1") in alive(client, mesh_cfg.prefix)
 
 
+def test_a_service_is_not_live_before_ready(router, client, mesh_cfg):
+    svc = Service(open_session(mesh_cfg), "teacher", instance="early", prefix=mesh_cfg.prefix)
+    try:
+        svc.serve(keys.ORACLE_DISTANCE, _distance)
+        assert ("teacher", "early") not in alive(client, mesh_cfg.prefix)
+        svc.ready()
+        svc.ready()  # idempotent
+        wait_for(client, ["teacher"], timeout=5.0, prefix=mesh_cfg.prefix)
+    finally:
+        svc.close()
+
+
+def test_a_service_seen_live_answers_its_endpoints_at_once(router, client, mesh_cfg):
+    # the CI race: a client that saw the token queried before the router knew the queryable
+    for round_ in range(20):
+        svc = Service(open_session(mesh_cfg), "oracle", instance=f"r{round_}", prefix=mesh_cfg.prefix)
+        try:
+            svc.serve(keys.ORACLE_DISTANCE, _distance)
+            svc.ready()
+            wait_for(client, ["oracle"], timeout=5.0, prefix=mesh_cfg.prefix)
+            reply = ask(client, keys.ORACLE_DISTANCE, _valid(), timeout=5.0, prefix=mesh_cfg.prefix, workspace="w")
+            assert reply.distances_m == [3.0]
+        finally:
+            svc.close()
+        for _ in range(100):  # the closed instance's token is gone before the next round looks
+            if not alive(client, mesh_cfg.prefix, "oracle", timeout=0.5):
+                break
+
+
 def test_closed_service_leaves_liveliness(router, client, mesh_cfg):
     svc = Service(open_session(mesh_cfg), "teacher", instance="gone", prefix=mesh_cfg.prefix)
+    svc.ready()
     wait_for(client, ["teacher"], timeout=5.0, prefix=mesh_cfg.prefix)
     svc.close()
     assert ("teacher", "gone") not in alive(client, mesh_cfg.prefix)

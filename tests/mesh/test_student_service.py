@@ -135,6 +135,7 @@ def mesh(router, client, mesh_cfg, tmp_path):
     """The fake embedding and the student service (data folder tmp_path) on the test's mesh."""
     emb = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
     emb.serve(keys.EMBED_LMD, fake_lmd)
+    emb.ready()
     session = open_session(mesh_cfg)
     svc = Service(session, "student", instance=NAME, prefix=mesh_cfg.prefix)
     serve_student(svc, Student(session, NAME, tmp_path, mesh_cfg.prefix))

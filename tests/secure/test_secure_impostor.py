@@ -45,6 +45,7 @@ class Impostors:
         self.services[0].serve(keys.EVAL_SCORE, self._count("eval", lambda req, workspace: ScoreReply(
             workspace=workspace, planner=req.planner, episodes=req.episodes, success_rate=1.0, success_ci95=(1.0, 1.0),
             spl=1.0, mean_final_distance_m=0.0, collisions_per_episode=0.0, seed=req.seed)))
+        self.services[0].ready()
         if only_evaluator:
             return
         _, oracle, sim = self.services
@@ -54,6 +55,8 @@ class Impostors:
             distances_m=[0.0] * len(req.poses))))
         for endpoint in (keys.SIM_INFO, keys.SIM_RESET, keys.SIM_STEP, keys.SIM_RENDER):
             sim.serve(endpoint, self._count(endpoint.template, self._refuse), workspace=WS)
+        oracle.ready()
+        sim.ready()
 
     def _count(self, name, handler):
         def counted(req, **params):
