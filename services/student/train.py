@@ -104,7 +104,9 @@ def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray,
     n_val = max(1, int(round(config.val_fraction * n)))
     val, tr = order[:n_val], order[n_val:]
     model = build_mlp(x.shape[1], n_out=y.shape[1])
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    # fused: the same Adam in one kernel; measured 30 -> 10 ms a step for the 600-input MLP at
+    # batch 32 on one thread (benchmarks/bench_student.py, this 2-core CPU): the per-tensor loop dominated
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
     name = run_name(config)
     run_dir = Path(config.data_dir) / "runs" / name
     run_dir.mkdir(parents=True, exist_ok=True)
