@@ -90,6 +90,18 @@ def _agreement(logits: torch.Tensor, target: torch.Tensor, safe: torch.Tensor) -
 
 def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None = None) -> dict:
     """Fit the MLP on (lmd (N, D), canonical target (N, 13), canonical safe (N, 13)); save it."""
+    # Adam's squared-gradient averages drift into subnormal floats after a few epochs, and the CPU
+    # takes them slowly: measured 1.1 -> 2.8 s an epoch from epoch 7 on (apartment, 3,406 samples,
+    # 0.7M subnormal state values), flat at 1.05 s flushed (benchmarks/bench_student.py). Process-wide, so
+    # restored (to torch's default) for whatever the process runs next.
+    torch.set_flush_denormal(True)
+    try:
+        return _train(config, lmd, target, safe, meta)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None) -> dict:
     t0 = time.monotonic()
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)

@@ -1,0 +1,80 @@
+"""The student's success across training seeds on one data set, through the running mesh
+(`make up`, or `lmdpgn demo` left up), by hand:
+
+    python benchmarks/measure_student_seeds.py --workspace house [--seeds 0 1 2 3 4] [--episodes 200] [--json]
+
+For each seed it trains the student exactly as ``lmdpgn train student`` does (the merged set of
+the workspace's collected data, in the data set's order; the seed draws the weights, the held-out
+tenth and the batch order), serves it in this process on the live router under the name
+``seed{S}``, and scores it on the fixed test starts (``--test-seed``, 0 as the demo's table). The
+teacher, its data set and the LMD classifier stay fixed, so the spread printed at the end is the
+student's own run-to-run spread: what one student per workspace cannot show.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.distill.merge import merge  # noqa: E402
+from services.distill.store import KdStore  # noqa: E402
+from services.evaluate.episodes import StudentPlanner, evaluate  # noqa: E402
+from services.mesh.config import MeshConfig, open_session  # noqa: E402
+from services.mesh.runtime import Service  # noqa: E402
+from services.student import train  # noqa: E402
+from services.student.service import Student, serve_student  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    ap.add_argument("--workspace", default="apartment")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
+    ap.add_argument("--test-seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
+    ap.add_argument("--data-dir", default="data")
+    ap.add_argument("--keep", action="store_true", help="keep the seed{S} students (default: delete them after scoring)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    ws = a.workspace
+    arr = KdStore.open(a.data_dir, ws).arrays()
+    m = merge(arr["lmd"], arr["target"], arr["safe"])
+    cfg = MeshConfig.from_env()
+    session = open_session(cfg)
+    rows = []
+    for seed in a.seeds:
+        name = f"seed{seed}"
+        config = train.Config(workspace=ws, name=name, seed=seed, data_dir=a.data_dir)
+        r = train.train(config, m.lmd, m.target, m.safe)
+        with Service(open_session(cfg), "student", instance=name, prefix=cfg.prefix) as svc:
+            serve_student(svc, Student(session, name, a.data_dir, cfg.prefix))
+            score, _ = evaluate(session, ws, StudentPlanner(session, ws, name, cfg.prefix), a.episodes, a.test_seed,
+                                prefix=cfg.prefix)
+        if not a.keep:
+            Path(config.model_path).unlink(missing_ok=True)
+        row = {"workspace": ws, "seed": seed, "samples": int(len(m.lmd)), "val_kl": r["val_kl"],
+               "val_agreement": r["val_agreement"], "best_epoch": r["best_epoch"], "success_rate": score["success_rate"],
+               "success_ci95": score["success_ci95"], "spl": score["spl"], "train_seconds": r["train_seconds"]}
+        rows.append(row)
+        print(json.dumps(row) if a.json else
+              f"seed {seed}: success {100 * row['success_rate']:5.1f}% [{100 * row['success_ci95'][0]:.1f}, "
+              f"{100 * row['success_ci95'][1]:.1f}]  SPL {row['spl']:.3f}  held-out KL {row['val_kl']:.4f}  "
+              f"agreement {row['val_agreement']:.3f}  best epoch {row['best_epoch']}  ({row['train_seconds']:.0f} s)", flush=True)
+    session.close()
+    s = np.array([r["success_rate"] for r in rows])
+    summary = {"workspace": ws, "seeds": a.seeds, "episodes": a.episodes, "test_seed": a.test_seed,
+               "success_mean": float(s.mean()), "success_sd": float(s.std(ddof=1)) if len(s) > 1 else 0.0,
+               "success_min": float(s.min()), "success_max": float(s.max())}
+    print(json.dumps(summary) if a.json else
+          f"\n{ws}: success over {len(s)} seeds mean {100 * s.mean():.1f}%, sd {100 * summary['success_sd']:.1f}, "
+          f"range {100 * s.min():.1f}-{100 * s.max():.1f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
