@@ -467,9 +467,17 @@ def _cmd_distill(a):
 
     config = config_from_args(rollouts.Config, a, "", workspace=a.workspace, data_dir=a.data_dir)
     from services.mesh.retry import ServiceLost
+    from services.mesh.runtime import alive
 
+    try:
+        student = rollouts.behaviour_student(config.behaviour)
+    except ValueError as exc:
+        raise UsageError(f"--{exc}") from None
     with _session(a) as session:
         _check_served(session, _cfg(a).prefix, a.workspace)
+        if student is not None and ("student", student) not in alive(session, _cfg(a).prefix, "student", timeout=2.0):
+            raise UsageError(f"--behaviour: no student {student!r} is served; start it with `lmdpgn serve student --name "
+                             f"{student}` (or `make up` for mlp)")
         try:
             r = collect.run_collection(session, config, _cfg(a).prefix, show_progress=not a.json)
         except ServiceLost as exc:

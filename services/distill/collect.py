@@ -17,6 +17,7 @@ from protocol.common import Image, NDArray
 from protocol.distill import KdSample
 from protocol.embedding import LmdEmbedRequest
 from protocol.sim import ObserveSpec, ResetRequest, StepRequest
+from protocol.student import StudentActRequest
 from protocol.teacher import RanksRequest
 from services.distill import rollouts
 from services.distill.rollouts import Batch
@@ -69,6 +70,11 @@ class MeshKdEnv:
     def ranks(self, fpv, safe):
         r = self._ask(keys.TEACHER_RANKS, RanksRequest(images=_raw(fpv), safe=NDArray.of(np.asarray(safe, dtype=bool))))
         return r.q.to_numpy(), r.targets.to_numpy()
+
+    def student_act(self, name, maps, safe):
+        r = ask(self.session, keys.STUDENT_ACT, StudentActRequest(local_maps=_raw(maps), safe=NDArray.of(np.asarray(safe, dtype=bool))),
+                timeout=self.timeout, prefix=self.prefix, name=name, workspace=self.workspace)
+        return np.asarray(r.actions, dtype=np.int64)
 
     def lmd(self, maps):
         r = self._ask(keys.EMBED_LMD, LmdEmbedRequest(maps=_raw(maps)))

@@ -12,6 +12,12 @@ seed ``seed * 1_000_003 + r`` and tag ``kd``), at most ``step_limit`` steps. At 
 teacher's ranks give the target and its greedy action; with probability ``epsilon`` a uniform
 safe action is taken instead, so that the data also covers states just off the teacher's path.
 
+Behaviour ``student:NAME`` (DAgger, Ross et al. 2011) drives the episodes by a served student's
+actions instead (``student/{NAME}/{ws}/act``, with the same epsilon) while the teacher still
+labels every visited state: a student trained on the teacher's own paths meets states off them,
+where its errors compound, and these rounds teach it there. A collection resumed with more
+``--episodes`` and this behaviour adds its rounds to the same data set (new starts, new ids).
+
 Samples and restarts
 --------------------
 A sample's id is ``{episode}/{step}``. A round's samples are added to the store, the store is
@@ -51,7 +57,10 @@ class Config:
     step_limit: int = 30
     """steps per collection episode"""
     epsilon: float = 0.1
-    """probability of a uniform safe action instead of the teacher's greedy one"""
+    """probability of a uniform safe action instead of the behaviour policy's"""
+    behaviour: str = "teacher"
+    """who drives the episodes: ``teacher`` (its greedy action) or ``student:NAME`` (a served
+    student's action, DAgger); the teacher labels every state either way"""
     fpv_size: int = 64
     """first-person image side for the teacher, pixels"""
     local_map_size: int = 51
@@ -88,12 +97,32 @@ class KdEnv(Protocol):
         """(q float (N, 13), targets float (N, 13)), robot frame"""
     def lmd(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(phi_deg (N,), descriptor float (N, D))"""
+    def student_act(self, name: str, maps: np.ndarray, safe: np.ndarray) -> np.ndarray:
+        """int64 (N,) the served student ``name``'s actions, robot frame (behaviour ``student:NAME``)"""
 
 
-def greedy_or_random(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
-    """The best safe action by Q (ties: lowest index), or with probability eps a uniform safe one."""
+def behaviour_student(behaviour: str) -> str | None:
+    """The student's name of a ``student:NAME`` behaviour, None for ``teacher``; ValueError naming
+    the field for anything else."""
+    from protocol import keys
+
+    if behaviour == "teacher":
+        return None
+    name = behaviour.removeprefix("student:")
+    if behaviour.startswith("student:") and name:
+        try:
+            return keys.check_param("name", name)
+        except keys.KeyParamError as exc:
+            raise ValueError(f"behaviour: {exc}") from None
+    raise ValueError(f"behaviour: want teacher or student:NAME, got {behaviour!r}")
+
+
+def greedy_or_random(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.Generator,
+                     chosen: np.ndarray | None = None) -> np.ndarray:
+    """The best safe action by Q (ties: lowest index), or ``chosen`` (N,) where given (another
+    policy's actions); with probability eps a uniform safe one instead."""
     masked = np.where(safe, q, -np.inf)
-    greedy = np.where(safe.any(axis=1), np.argmax(masked, axis=1), 0)
+    greedy = np.where(safe.any(axis=1), np.argmax(masked, axis=1), 0) if chosen is None else np.asarray(chosen, np.int64)
     u = rng.random(q.shape) * safe
     random_safe = np.where(safe.any(axis=1), np.argmax(u, axis=1), 0)
     return np.where(rng.random(len(q)) < eps, random_safe, greedy).astype(np.int64)
@@ -109,6 +138,7 @@ def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int]
     sent to the teacher adds 1 to ``spent[0]``, also in a round that fails midway (the teacher's cost
     is spent all the same). Raises whatever the env raises (the caller redoes the round)."""
     spent = spent if spent is not None else [0]
+    student = behaviour_student(config.behaviour)
     rng = np.random.default_rng([config.seed, round_index, 7])
     b = env.reset(config.parallel, config.seed * 1_000_003 + round_index, config.step_limit)
     out: list[tuple] = []
@@ -125,7 +155,8 @@ def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int]
         for j in range(len(cur.ids)):
             if cur.safe[j].any():  # a state with no safe action teaches nothing
                 out.append((cur.ids[j], int(cur.steps[j]), desc[j], float(phi[j]), t_can[j], s_can[j]))
-        actions = greedy_or_random(np.asarray(q), cur.safe, config.epsilon, rng)
+        chosen = None if student is None else env.student_act(student, cur.local_map, cur.safe)
+        actions = greedy_or_random(np.asarray(q), cur.safe, config.epsilon, rng, chosen)
         nb = env.step(list(ids[live]), actions)
         keep = ~nb.done
         live = live[keep]
@@ -143,6 +174,7 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
     before redoing the round, or raises to give up (the store keeps every finished round).
     """
     stop = stop or threading.Event()
+    behaviour_student(config.behaviour)  # a bad behaviour fails before any work
     store = KdStore.open(config.data_dir, config.workspace)
     rounds_total = -(-config.episodes // config.parallel)
     done = int(store.meta.get("rounds", 0))
@@ -177,8 +209,10 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
             store.meta["lmd_model"] = model
         new = [s for s in samples if store.add(*s)]
         done += 1
+        by = dict(store.meta.get("rounds_by_behaviour", {}))
+        by[config.behaviour] = int(by.get(config.behaviour, 0)) + 1
         store.meta.update({"rounds": done, "teacher_queries": queries, "episodes": done * config.parallel,
-                           "config": dataclasses.asdict(config)})
+                           "config": dataclasses.asdict(config), "rounds_by_behaviour": by})
         store.save(config.path)
         if publish is not None and new:
             publish(new)

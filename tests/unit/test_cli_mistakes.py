@@ -269,3 +269,16 @@ def test_every_number_option_of_a_command_says_its_range(command):
     numbers = [a for _, a in _options(_parser(*command)) if getattr(a.type, "__name__", "") in ("int", "float")]
     assert numbers
     assert not [a.option_strings[0] for a in numbers if ".." not in (a.help or "")]
+
+
+@pytest.mark.parametrize("behaviour", ["student:", "student:a/b", "oracle"])
+def test_distill_refuses_a_behaviour_that_is_not_teacher_or_student_name_in_one_sentence(behaviour, mesh_cfg, tmp_path, capsys):
+    code, line = run(["distill", "--workspace", "apartment", "--behaviour", behaviour, "--data-dir", str(tmp_path),
+                      *mesh_args(mesh_cfg)], capsys)
+    assert code == 2 and "--behaviour" in line
+
+
+def test_distill_under_a_student_nobody_serves_says_how_to_start_it(apartment, mesh_cfg, tmp_path, capsys):
+    code, line = run(["distill", "--workspace", "apartment", "--behaviour", "student:nobody", "--data-dir", str(tmp_path),
+                      *mesh_args(mesh_cfg)], capsys)
+    assert code == 2 and "lmdpgn serve student --name nobody" in line

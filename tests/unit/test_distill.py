@@ -585,3 +585,62 @@ def test_a_collection_resumed_under_another_lmd_classifier_is_refused_keeping_it
         rollouts.collect(config, second)
     st = KdStore.load(config.path, WS)
     assert st.meta["rounds"] == 1 and st.meta["lmd_model"] == "lmd-run-a"
+
+
+class StudentDriven(ToyWorld):
+    """The toy world with a student (its highest safe action) and a record of the actions stepped."""
+
+    def __init__(self):
+        super().__init__()
+        self.stepped: list[int] = []
+        self.chosen: list[int] = []
+
+    @staticmethod
+    def student_choice(safe: np.ndarray) -> np.ndarray:
+        return (12 - np.argmax(safe[:, ::-1], axis=1)).astype(np.int64)
+
+    def student_act(self, name, maps, safe):
+        assert name == "s1"
+        out = self.student_choice(safe)
+        self.chosen += [int(a) for a in out]
+        return out
+
+    def step(self, ids, actions):
+        self.stepped += [int(a) for a in actions]
+        return super().step(ids, actions)
+
+
+def test_a_student_behaviour_drives_the_episodes_by_the_students_actions(tmp_path):
+    world = StudentDriven()
+    rollouts.collect(_config(tmp_path, epsilon=0.0, behaviour="student:s1"), world)
+    assert world.stepped and world.stepped == world.chosen
+    teacher = StudentDriven()
+    rollouts.collect(_config(tmp_path / "t", epsilon=0.0), teacher)
+    assert teacher.chosen == [] and teacher.stepped != world.stepped  # the teacher's greedy actions are not the student's
+
+
+def test_under_a_student_behaviour_the_teacher_still_labels_every_visited_state(tmp_path):
+    config = _config(tmp_path, behaviour="student:s1")
+    result = rollouts.collect(config, StudentDriven())
+    st = KdStore.load(config.path, WS)
+    assert set(st.ids()) == _expected_ids(config)
+    assert st.meta["teacher_queries"] == result["teacher_queries"] == len(st)
+
+
+def test_a_collection_resumed_under_a_student_behaviour_adds_new_rounds_counted_by_behaviour(tmp_path):
+    first = _config(tmp_path, episodes=8)
+    rollouts.collect(first, ToyWorld())
+    before = set(KdStore.load(first.path, WS).ids())
+    more = _config(tmp_path, episodes=12, behaviour="student:s1")
+    rollouts.collect(more, StudentDriven())
+    st = KdStore.load(more.path, WS)
+    assert before < set(st.ids()) and len(st) == len(set(st.ids())) == len(_expected_ids(more))
+    assert st.meta["rounds_by_behaviour"] == {"teacher": 2, "student:s1": 1}
+
+
+@pytest.mark.parametrize("behaviour", ["student", "student:", "student:a/b", "Teacher", "oracle"])
+def test_a_behaviour_other_than_teacher_or_student_name_is_refused_before_any_work(tmp_path, behaviour):
+    world = ToyWorld()
+    with pytest.raises(ValueError, match="behaviour"):
+        rollouts.collect(_config(tmp_path, behaviour=behaviour), world)
+    assert world.resets == [] and not store_path(str(tmp_path), WS).exists()
