@@ -1,0 +1,54 @@
+"""Where failed test episodes end: the final geodesic distance to the goal of every failure, for
+any planners, through the running mesh (`make up`, or a mesh of the demo's data folder), by hand:
+
+    python benchmarks/measure_failures.py --workspace office [--planners teacher student:mlp] [--episodes 200] [--json]
+
+The test starts are the evaluator's (``--seed``, 0 as the demo's table); each planner is scored in
+this process by the code ``lmdpgn eval`` uses. A failure that ends within a metre of the goal got
+there and did not finish (each move is 0.5 m, success is within 0.25 m); one far away was lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.evaluate.episodes import evaluate, make_planner  # noqa: E402
+from services.mesh.config import MeshConfig, open_session  # noqa: E402
+
+BINS_M = (0.5, 1.0, 2.0)
+"""upper edges of the final-distance bins, metres (the last bin is everything beyond)"""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    ap.add_argument("--workspace", default="apartment")
+    ap.add_argument("--planners", nargs="+", default=["teacher", "student:mlp"])
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    cfg = MeshConfig.from_env()
+    with open_session(cfg) as session:
+        for name in a.planners:
+            planner = make_planner(name, session, a.workspace, cfg.prefix, seed=a.seed, fpv_size=64, data_dir=None)
+            summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, prefix=cfg.prefix)
+            d = np.array([r["final_distance_m"] for r in records if not r["success"]])
+            edges = (0.0, *BINS_M, np.inf)
+            counts = {f"{lo:g}-{hi:g} m": int(((d >= lo) & (d < hi)).sum()) for lo, hi in zip(edges, edges[1:])}
+            row = {"workspace": a.workspace, "planner": name, "success_rate": summary["success_rate"], "failures": int(len(d)),
+                   "failures_by_final_distance": counts, "failure_median_m": float(np.median(d)) if len(d) else None}
+            print(json.dumps(row) if a.json else
+                  f"{a.workspace} {name}: success {100 * row['success_rate']:.1f}%, {len(d)} failures ending at "
+                  + ", ".join(f"{k}: {v}" for k, v in counts.items()), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
