@@ -155,17 +155,17 @@ def start_mesh(workspaces: list[str], models_dir: Path, run_dir: Path):
 
 def measure_distill(cfg, workspaces: list[str], models_dir: Path, scratch: Path) -> dict[str, dict]:
     """Run each workspace's distillation again, with its data set's settings, into ``scratch``: seconds and samples."""
-    import numpy as np
-
     from services.distill import collect, rollouts
+    from services.distill.store import KdStore
     from services.mesh.config import open_session
 
     out = {}
     session = open_session(cfg)
     try:
         for ws in workspaces:
-            with np.load(models_dir / "kd" / ws / "samples.npz", allow_pickle=False) as z:
-                kd = json.loads(str(z["header"]))["meta"]
+            kd = KdStore.open(models_dir, ws).meta
+            if "config" not in kd:
+                raise SystemExit(f"compare_ppo: no distillation data set of {ws} in {models_dir}/kd/ to run again")
             config = rollouts.Config(**{**kd["config"], "data_dir": str(scratch)})
             shutil.rmtree(scratch / "kd" / ws, ignore_errors=True)  # a store there would be resumed, not redone
             t = time.monotonic()

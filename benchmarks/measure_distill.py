@@ -24,13 +24,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from measure_student_seeds import train_and_score  # noqa: E402  (this folder: the script's own)
 from services.distill.merge import merge  # noqa: E402
 from services.distill.store import KdStore  # noqa: E402
-from services.evaluate.episodes import StudentPlanner, evaluate  # noqa: E402
 from services.mesh.config import MeshConfig, open_session  # noqa: E402
-from services.mesh.runtime import Service  # noqa: E402
 from services.student import train  # noqa: E402
-from services.student.service import Student, serve_student  # noqa: E402
 
 
 def main() -> None:
@@ -60,13 +58,7 @@ def main() -> None:
         for kind, (x, t, s) in {"merged": (m.lmd, m.target, m.safe), "raw": (sub["lmd"], sub["target"], sub["safe"])}.items():
             name = f"abl-{kind}-{int(f * 1000)}"
             config = train.Config(workspace=ws, name=name, epochs=a.epochs, raw=kind == "raw", data_dir=a.data_dir)
-            r = train.train(config, x, t, s)
-            student = Student(session, name, a.data_dir, cfg.prefix)
-            with Service(open_session(cfg), "student", instance=name, prefix=cfg.prefix) as svc:
-                serve_student(svc, student)
-                score, _ = evaluate(session, ws, StudentPlanner(session, ws, name, cfg.prefix), a.episodes, a.test_seed,
-                                    prefix=cfg.prefix)
-            Path(config.model_path).unlink(missing_ok=True)
+            r, score = train_and_score(session, cfg, config, x, t, s, a.episodes, a.test_seed)
             row = {"workspace": ws, "fraction": f, "kind": kind, "teacher_queries": int(use.sum()),
                    "raw_samples": int(use.sum()), "merged_samples": int(len(m.merged)), "train_samples": int(len(x)),
                    "success_rate": score["success_rate"], "success_ci95": score["success_ci95"], "spl": score["spl"],

@@ -31,6 +31,21 @@ from services.student import train  # noqa: E402
 from services.student.service import Student, serve_student  # noqa: E402
 
 
+def train_and_score(session, cfg: MeshConfig, config: train.Config, lmd, target, safe, episodes: int, test_seed: int,
+                    keep: bool = False) -> tuple[dict, dict]:
+    """Train a student on (lmd, target, safe) as ``lmdpgn train student`` does, serve it in this
+    process under ``config.name``, score it on the test starts of ``test_seed``: (training result,
+    the ``lmdpgn eval`` summary). The model file is deleted afterwards unless ``keep``."""
+    r = train.train(config, lmd, target, safe)
+    with Service(open_session(cfg), "student", instance=config.name, prefix=cfg.prefix) as svc:
+        serve_student(svc, Student(session, config.name, config.data_dir, cfg.prefix))
+        score, _ = evaluate(session, config.workspace, StudentPlanner(session, config.workspace, config.name, cfg.prefix),
+                            episodes, test_seed, prefix=cfg.prefix)
+    if not keep:
+        Path(config.model_path).unlink(missing_ok=True)
+    return r, score
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--workspace", default="apartment")
@@ -50,13 +65,7 @@ def main() -> int:
     for seed in a.seeds:
         name = f"seed{seed}"
         config = train.Config(workspace=ws, name=name, seed=seed, data_dir=a.data_dir)
-        r = train.train(config, m.lmd, m.target, m.safe)
-        with Service(open_session(cfg), "student", instance=name, prefix=cfg.prefix) as svc:
-            serve_student(svc, Student(session, name, a.data_dir, cfg.prefix))
-            score, _ = evaluate(session, ws, StudentPlanner(session, ws, name, cfg.prefix), a.episodes, a.test_seed,
-                                prefix=cfg.prefix)
-        if not a.keep:
-            Path(config.model_path).unlink(missing_ok=True)
+        r, score = train_and_score(session, cfg, config, m.lmd, m.target, m.safe, a.episodes, a.test_seed, keep=a.keep)
         row = {"workspace": ws, "seed": seed, "samples": int(len(m.lmd)), "val_kl": r["val_kl"],
                "val_agreement": r["val_agreement"], "best_epoch": r["best_epoch"], "success_rate": score["success_rate"],
                "success_ci95": score["success_ci95"], "spl": score["spl"], "train_seconds": r["train_seconds"]}

@@ -380,14 +380,15 @@ def _train_embedding(a, workspace: str, data_dir: str) -> dict:
     lmd = config_from_args(train_lmd.Config, a, "lmd-", workspace=workspace, data_dir=data_dir)
     with _session(a) as session:
         _check_served(session, _cfg(a).prefix, workspace)
-        return jobs.train_embedding(session, fpv, lmd, _cfg(a).prefix)
+        return jobs.train_embedding(session, fpv, lmd, _cfg(a).prefix, only=getattr(a, "only", None))
 
 
 def _cmd_train(a):
     if a.what == "embedding":
         r = _train_embedding(a, a.workspace, a.data_dir)
-        return _report(a, r, f"{a.workspace}: FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f}), "
-                       f"LMD top-1 {r['lmd_top1']:.3f}, trained in {r['train_seconds']:.0f} s")
+        parts = ([f"FPV top-1 {r['fpv_top1']:.3f} (cell level {r['fpv_cell_top1']:.3f})"] if "fpv_top1" in r else []) \
+            + ([f"LMD top-1 {r['lmd_top1']:.3f}"] if "lmd_top1" in r else [])
+        return _report(a, r, f"{a.workspace}: {', '.join(parts)}, trained in {r['train_seconds']:.0f} s")
     if a.what == "teacher":
         from services.core.configs import config_from_args
         from services.mesh.retry import ServiceLost
@@ -666,6 +667,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     t = trainers.add_parser("embedding", allow_abbrev=False, help="both place classifiers of a workspace (FPV and LMD)")
     t.add_argument("--workspace", required=True, help="the workspace to train on (served by `lmdpgn serve sim`)")
     t.add_argument("--data-dir", default="data", help="data sets (npz) and models/{workspace}/{fpv,lmd}.pt (default data)")
+    t.add_argument("--only", choices=("fpv", "lmd"), default=None,
+                   help="train this classifier alone and keep the other's artefact (default: both)")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     if full("train"):
         _trainer_args(t)

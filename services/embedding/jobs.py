@@ -54,9 +54,13 @@ def place_inputs(info: InfoReply):
 
 
 def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd.Config,
-                    prefix: str | None = None) -> dict:
+                    prefix: str | None = None, only: str | None = None) -> dict:
     """Train the FPV and the LMD classifier of a workspace (``fpv_config.workspace``); write both
-    artefacts under ``{data_dir}/models/{workspace}/``, where the embedding service reads them."""
+    artefacts under ``{data_dir}/models/{workspace}/``, where the embedding service reads them.
+    ``only`` ``fpv`` or ``lmd`` trains that one and leaves the other's artefact as it is (an LMD
+    ablation keeps the FPV classifier, and so the teacher, that was measured)."""
+    if only not in (None, "fpv", "lmd"):
+        raise ValueError(f"only: want fpv or lmd, got {only!r}")
     workspace = fpv_config.workspace
     if lmd_config.workspace != workspace:
         raise ValueError(f"both configs must name one workspace, got {workspace!r} and {lmd_config.workspace!r}")
@@ -65,8 +69,8 @@ def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd
     grid, fits = place_inputs(info)
     render = mesh_render(session, workspace, prefix, seen)
     t0 = time.monotonic()
-    fpv = train_fpv.train(fpv_config, render, grid, fits)
-    lmd = train_lmd.train(lmd_config, render, grid, fits)
+    fpv = train_fpv.train(fpv_config, render, grid, fits) if only != "lmd" else {}
+    lmd = train_lmd.train(lmd_config, render, grid, fits) if only != "fpv" else {}
     return {"workspace": workspace, **{f"fpv_{k}" if not k.startswith("fpv") else k: v for k, v in fpv.items()},
             **{f"lmd_{k}" if not k.startswith("lmd") else k: v for k, v in lmd.items()},
             "train_seconds": time.monotonic() - t0}

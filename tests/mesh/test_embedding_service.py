@@ -72,6 +72,18 @@ def test_training_through_the_mesh_writes_models_the_service_then_serves(mesh, m
     assert lmd.rre.to_numpy().shape == (3, 50 * lmd_config.frame_bins) and len(lmd.phi_deg) == 3
 
 
+def test_training_only_the_lmd_leaves_the_fpv_artefact_as_it_was(mesh, mesh_cfg):
+    session, data_dir = mesh
+    fpv_file = data_dir / "models" / WS / "fpv.pt"
+    fpv_file.parent.mkdir(parents=True)
+    fpv_file.write_bytes(b"the measured FPV classifier")
+    fpv = train_fpv.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    lmd = train_lmd.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    result = jobs.train_embedding(session, fpv, lmd, mesh_cfg.prefix, only="lmd")
+    assert "lmd_top1" in result and "fpv_top1" not in result
+    assert fpv_file.read_bytes() == b"the measured FPV classifier" and (data_dir / "models" / WS / "lmd.pt").is_file()
+
+
 def test_a_corrupt_model_file_is_not_ready_and_the_service_keeps_serving(mesh, mesh_cfg):
     session, data_dir = mesh
     bad = data_dir / "models" / WS / "lmd.pt"
