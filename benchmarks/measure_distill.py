@@ -1,6 +1,6 @@
 """Ablation of sampling-efficient distillation, through the running mesh (`make up`), by hand:
 
-    python benchmarks/measure_distill.py --workspace apartment [--fractions 0.125 0.25 0.5 1] [--json]
+    python benchmarks/measure_distill.py --workspace apartment [--fractions 0.125 0.25 0.5 1] [--seeds 0 1 2] [--json]
 
 It reads the workspace's collected data set (`lmdpgn distill` first), and for the first fraction f
 of its rounds (so that the teacher queries are counted exactly: every sample of those rounds cost
@@ -8,7 +8,9 @@ one) trains two students, on the merged set and on every raw sample, and scores 
 mesh on the fixed test starts (the students are served in this process, on the live router). It
 prints the samples before and after merging, success with intervals against teacher queries for
 both (CSV and PNG in data/runs/), and the teacher queries at which the merged student first reaches
-the raw student's final success.
+the raw student's final success. With several ``--seeds`` every point is trained once per seed (the
+weights, held-out tenth and batch order) and the curve and the comparison use the mean over seeds:
+one student per point measures its seed as much as the data.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
     ap.add_argument("--test-seed", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=40, help="student epochs (default 40, as lmdpgn train student)")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0], help="student seeds per point (default 0)")
     ap.add_argument("--data-dir", default="data")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -56,18 +59,19 @@ def main() -> None:
         sub = {k: v[use] for k, v in arr.items()}
         m = merge(sub["lmd"], sub["target"], sub["safe"])
         for kind, (x, t, s) in {"merged": (m.lmd, m.target, m.safe), "raw": (sub["lmd"], sub["target"], sub["safe"])}.items():
-            name = f"abl-{kind}-{int(f * 1000)}"
-            config = train.Config(workspace=ws, name=name, epochs=a.epochs, raw=kind == "raw", data_dir=a.data_dir)
-            r, score = train_and_score(session, cfg, config, x, t, s, a.episodes, a.test_seed)
-            row = {"workspace": ws, "fraction": f, "kind": kind, "teacher_queries": int(use.sum()),
-                   "raw_samples": int(use.sum()), "merged_samples": int(len(m.merged)), "train_samples": int(len(x)),
-                   "success_rate": score["success_rate"], "success_ci95": score["success_ci95"], "spl": score["spl"],
-                   "train_seconds": r["train_seconds"]}
-            rows.append(row)
-            print(json.dumps(row) if a.json else
-                  f"{kind:<6} f={f:<6} queries {row['teacher_queries']:>6} samples {row['train_samples']:>6}  success "
-                  f"{100 * row['success_rate']:5.1f}% [{100 * row['success_ci95'][0]:.1f}, {100 * row['success_ci95'][1]:.1f}]  "
-                  f"SPL {row['spl']:.3f}  ({row['train_seconds']:.0f} s)", flush=True)
+            for seed in a.seeds:
+                name = f"abl-{kind}-{int(f * 1000)}-{seed}"
+                config = train.Config(workspace=ws, name=name, seed=seed, epochs=a.epochs, raw=kind == "raw", data_dir=a.data_dir)
+                r, (score,) = train_and_score(session, cfg, config, x, t, s, a.episodes, a.test_seed)
+                row = {"workspace": ws, "fraction": f, "kind": kind, "seed": seed, "teacher_queries": int(use.sum()),
+                       "raw_samples": int(use.sum()), "merged_samples": int(len(m.merged)), "train_samples": int(len(x)),
+                       "success_rate": score["success_rate"], "success_ci95": score["success_ci95"], "spl": score["spl"],
+                       "train_seconds": r["train_seconds"]}
+                rows.append(row)
+                print(json.dumps(row) if a.json else
+                      f"{kind:<6} f={f:<6} seed {seed} queries {row['teacher_queries']:>6} samples {row['train_samples']:>6}  "
+                      f"success {100 * row['success_rate']:5.1f}% [{100 * row['success_ci95'][0]:.1f}, "
+                      f"{100 * row['success_ci95'][1]:.1f}]  SPL {row['spl']:.3f}  ({row['train_seconds']:.0f} s)", flush=True)
     session.close()
     with open(out_dir / "curve.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=[k for k in rows[0] if k != "success_ci95"] + ["ci_low", "ci_high"])
@@ -77,14 +81,17 @@ def main() -> None:
     from services.core.plot import line_plot
 
     q = sorted({r["teacher_queries"] for r in rows})
-    by = {k: [next(r["success_rate"] for r in rows if r["kind"] == k and r["teacher_queries"] == x) for x in q] for k in ("merged", "raw")}
-    line_plot(out_dir / "curve.png", q, {"merged student": by["merged"], "raw student": by["raw"]}, xlabel="teacher queries",
-              ylabel="test success rate", title=f"student success against teacher queries, {ws}")
+    by = {k: [float(np.mean([r["success_rate"] for r in rows if r["kind"] == k and r["teacher_queries"] == x])) for x in q]
+          for k in ("merged", "raw")}
+    seeds = f" (mean of {len(a.seeds)} seeds)" if len(a.seeds) > 1 else ""
+    line_plot(out_dir / "curve.png", q, {f"merged student{seeds}": by["merged"], f"raw student{seeds}": by["raw"]},
+              xlabel="teacher queries", ylabel="test success rate", title=f"student success against teacher queries, {ws}")
     final_raw = by["raw"][-1]
     reach = next((x for x, s in zip(q, by["merged"]) if s >= final_raw), None)
     summary = {"workspace": ws, "raw_samples": int(len(arr["step"])), "merged_samples": int(len(merge(arr["lmd"], arr["target"], arr["safe"]).merged)),
                "raw_final_success": final_raw, "merged_reaches_raw_final_at_queries": reach,
-               "query_saving": (q[-1] / reach) if reach else None, "curve": str(out_dir / "curve.png")}
+               "query_saving": (q[-1] / reach) if reach else None, "seeds": a.seeds,
+               "mean_success": {k: dict(zip(q, v)) for k, v in by.items()}, "curve": str(out_dir / "curve.png")}
     print(json.dumps(summary) if a.json else f"\n{summary}")
 
 

@@ -32,18 +32,22 @@ from services.student.service import Student, serve_student  # noqa: E402
 
 
 def train_and_score(session, cfg: MeshConfig, config: train.Config, lmd, target, safe, episodes: int, test_seed: int,
-                    keep: bool = False) -> tuple[dict, dict]:
+                    keep: bool = False, temperatures: tuple = (None,)) -> tuple[dict, list[dict]]:
     """Train a student on (lmd, target, safe) as ``lmdpgn train student`` does, serve it in this
-    process under ``config.name``, score it on the test starts of ``test_seed``: (training result,
-    the ``lmdpgn eval`` summary). The model file is deleted afterwards unless ``keep``."""
+    process under ``config.name``, score it on the test starts of ``test_seed`` once per acting
+    temperature (None: the student's own, services/student/mlp.py ACT_TEMPERATURE; 0: argmax):
+    (training result, one ``lmdpgn eval`` summary per temperature). The model file is deleted
+    afterwards unless ``keep``."""
     r = train.train(config, lmd, target, safe)
+    scores = []
     with Service(open_session(cfg), "student", instance=config.name, prefix=cfg.prefix) as svc:
         serve_student(svc, Student(session, config.name, config.data_dir, cfg.prefix))
-        score, _ = evaluate(session, config.workspace, StudentPlanner(session, config.workspace, config.name, cfg.prefix),
-                            episodes, test_seed, prefix=cfg.prefix)
+        for t in temperatures:
+            planner = StudentPlanner(session, config.workspace, config.name, cfg.prefix, temperature=t)
+            scores.append(evaluate(session, config.workspace, planner, episodes, test_seed, prefix=cfg.prefix)[0])
     if not keep:
         Path(config.model_path).unlink(missing_ok=True)
-    return r, score
+    return r, scores
 
 
 def main() -> int:
@@ -54,6 +58,8 @@ def main() -> int:
     ap.add_argument("--test-seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
     ap.add_argument("--data-dir", default="data")
     ap.add_argument("--keep", action="store_true", help="keep the seed{S} students (default: delete them after scoring)")
+    ap.add_argument("--greedy-too", action="store_true",
+                    help="score each seed also at temperature 0 (argmax), beside the student's own drawing")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     ws = a.workspace
@@ -65,23 +71,35 @@ def main() -> int:
     for seed in a.seeds:
         name = f"seed{seed}"
         config = train.Config(workspace=ws, name=name, seed=seed, data_dir=a.data_dir)
-        r, score = train_and_score(session, cfg, config, m.lmd, m.target, m.safe, a.episodes, a.test_seed, keep=a.keep)
+        r, scores = train_and_score(session, cfg, config, m.lmd, m.target, m.safe, a.episodes, a.test_seed, keep=a.keep,
+                                    temperatures=(None, 0.0) if a.greedy_too else (None,))
+        score = scores[0]
         row = {"workspace": ws, "seed": seed, "samples": int(len(m.lmd)), "val_kl": r["val_kl"],
                "val_agreement": r["val_agreement"], "best_epoch": r["best_epoch"], "success_rate": score["success_rate"],
                "success_ci95": score["success_ci95"], "spl": score["spl"], "train_seconds": r["train_seconds"]}
+        if a.greedy_too:
+            row |= {"greedy_success_rate": scores[1]["success_rate"], "greedy_success_ci95": scores[1]["success_ci95"],
+                    "greedy_spl": scores[1]["spl"]}
         rows.append(row)
         print(json.dumps(row) if a.json else
               f"seed {seed}: success {100 * row['success_rate']:5.1f}% [{100 * row['success_ci95'][0]:.1f}, "
               f"{100 * row['success_ci95'][1]:.1f}]  SPL {row['spl']:.3f}  held-out KL {row['val_kl']:.4f}  "
-              f"agreement {row['val_agreement']:.3f}  best epoch {row['best_epoch']}  ({row['train_seconds']:.0f} s)", flush=True)
+              f"agreement {row['val_agreement']:.3f}  best epoch {row['best_epoch']}  ({row['train_seconds']:.0f} s)"
+              + (f"  argmax {100 * row['greedy_success_rate']:5.1f}% SPL {row['greedy_spl']:.3f}" if a.greedy_too else ""),
+              flush=True)
     session.close()
     s = np.array([r["success_rate"] for r in rows])
     summary = {"workspace": ws, "seeds": a.seeds, "episodes": a.episodes, "test_seed": a.test_seed,
                "success_mean": float(s.mean()), "success_sd": float(s.std(ddof=1)) if len(s) > 1 else 0.0,
                "success_min": float(s.min()), "success_max": float(s.max())}
+    if a.greedy_too:
+        g = np.array([r["greedy_success_rate"] for r in rows])
+        summary |= {"greedy_success_mean": float(g.mean()), "greedy_success_sd": float(g.std(ddof=1)) if len(g) > 1 else 0.0}
     print(json.dumps(summary) if a.json else
           f"\n{ws}: success over {len(s)} seeds mean {100 * s.mean():.1f}%, sd {100 * summary['success_sd']:.1f}, "
-          f"range {100 * s.min():.1f}-{100 * s.max():.1f}%")
+          f"range {100 * s.min():.1f}-{100 * s.max():.1f}%"
+          + (f"; argmax mean {100 * summary['greedy_success_mean']:.1f}%, sd {100 * summary['greedy_success_sd']:.1f}"
+             if a.greedy_too else ""))
     return 0
 
 

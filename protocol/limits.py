@@ -19,6 +19,10 @@ MAX_BATCH = 4096
 """poses, states, images or local maps in one request: render, distance, reward, first-person
 embedding, teacher ranks and act, student act"""
 
+MAX_TEMPERATURE = 100.0
+"""a student's acting temperature at most (StudentActRequest.temperature): above it p^(1/T) is
+uniform over the safe actions to float precision"""
+
 MAX_EPISODES = 1024
 """episodes one reset starts or one step moves; test episodes of one evaluation (one reset
 starts them all, so that every planner gets the same starts)"""

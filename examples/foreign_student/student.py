@@ -14,7 +14,8 @@ in another language"), to show what a student in any language has to do:
    ``StudentActReply``): forward the local maps to ``{prefix}/embed/{workspace}/lmd``, get
    ``phi_deg`` and the descriptor ``rre``, run the model, carry its probabilities from the
    canonical frame to the robot's by the cyclic shift that phi implies, mask with the robot's
-   safe actions, take the argmax;
+   safe actions, and draw the action with probability proportional to p^(1/temperature) by the
+   request's uniform ``draws`` (inverse CDF in index order; argmax at temperature 0);
 4. announce itself like every service: the liveliness token ``{prefix}/alive/student/{name}``
    and a ``HealthReply`` on ``{prefix}/student/{name}/health`` (so ``lmdpgn status`` lists it).
 
@@ -55,6 +56,8 @@ NUM_ACTIONS = 13  # 0 = theta_o (random turn); k = 1..12 turn by (k-1)*30 deg co
 N_TURNS = 12
 MAX_LMD_DIM = 4096  # descriptor length: the LMD classifier's classes (600 by default, 50 in the paper), read from the data
 MAX_BATCH = 4096  # local maps per act request (what embed/{ws}/lmd accepts)
+MAX_TEMPERATURE = 100.0  # StudentActRequest.temperature at most (its schema's maximum)
+TEMPERATURE = 0.2  # this student's own, when a request names none: it draws, as the schema allows
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
 MAX_PAYLOAD_BYTES = MAX_ARRAY_BYTES + 16 * 1024 * 1024
 TIMEOUT_PAYLOAD = b"Timeout"  # what Zenoh answers as an error reply when a query's time runs out
@@ -86,7 +89,7 @@ FIELDS = {
                  ("merged", 1), ("local_map", None)),
     "LmdEmbedRequest": (("maps", REQUIRED), ("k", None)),
     "LmdEmbedReply": (("phi_deg", REQUIRED), ("rre", REQUIRED), ("top1", REQUIRED), ("k", REQUIRED), ("model", None)),
-    "StudentActRequest": (("local_maps", REQUIRED), ("safe", REQUIRED)),
+    "StudentActRequest": (("local_maps", REQUIRED), ("safe", REQUIRED), ("temperature", None), ("draws", None)),
     "StudentActReply": (("actions", REQUIRED), ("probs", None)),
 }
 # Value types nested in messages: no schema_version of their own.
@@ -293,6 +296,21 @@ def query(session: zenoh.Session, key: str, payload: bytes, timeout: float) -> t
 
 def shift_steps(phi_deg) -> np.ndarray:
     return np.mod(np.floor(np.asarray(phi_deg, dtype=np.float64) / 30.0 + 0.5), N_TURNS).astype(np.int64)
+
+
+def choose(probs: np.ndarray, temperature: float, draws: np.ndarray | None) -> np.ndarray:
+    """Actions (N,) from safe probabilities (N, 13): argmax at temperature 0 (ties: the lowest
+    index), else the first action whose cumulative weight p^(1/T) exceeds draw x total."""
+    if temperature == 0 or draws is None:
+        return np.argmax(probs, axis=1)
+    with np.errstate(divide="ignore"):
+        logw = np.log(probs) / temperature
+    top = logw.max(axis=1, keepdims=True)
+    w = np.where(probs > 0, np.exp(logw - np.where(np.isfinite(top), top, 0.0)), 0.0)
+    cum = np.cumsum(w, axis=1)
+    pick = (cum <= draws[:, None] * cum[:, -1:]).sum(axis=1)
+    last = w.shape[1] - 1 - np.argmax((w > 0)[:, ::-1], axis=1)
+    return np.where(cum[:, -1] > 0, np.minimum(pick, last), np.argmax(probs, axis=1))
 
 
 def canonical_to_robot(v: np.ndarray, phi_deg) -> np.ndarray:
@@ -512,6 +530,7 @@ class Student:
         self.started = time.monotonic()
         self.requests = self.errors = 0
         self._lock = threading.Lock()
+        self.rng = np.random.default_rng()  # draws for requests that bring none
         self._embed_seen = False
         self._queryables, self._threads, self._token = [], [], None
 
@@ -586,9 +605,24 @@ class Student:
         robot = canonical_to_robot(canonical, phi) * safe
         total = robot.sum(axis=1, keepdims=True)
         probs = np.divide(robot, total, out=np.zeros_like(robot), where=total > 0)
-        actions = np.argmax(probs, axis=1)  # the first maximum: ties go to the lowest index
+        actions = choose(probs, *self.how_to_choose(req, n))
         actions[~safe.any(axis=1)] = 0  # nothing safe: theta_o, the simulator draws a free heading itself
         return encode("StudentActReply", actions=[int(a) for a in actions], probs=nd(probs.astype(np.float32)))
+
+    def how_to_choose(self, req: dict, n: int) -> tuple[float, np.ndarray | None]:
+        """(temperature, draws (N,) or None) of a StudentActRequest, checked."""
+        t = req["temperature"]
+        if t is None:
+            t = TEMPERATURE
+        elif isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= MAX_TEMPERATURE:
+            raise WireError("bad_request", f"StudentActRequest.temperature: a number in [0, {MAX_TEMPERATURE}], got {t!r}", "temperature")
+        if req["draws"] is None:
+            with self._lock:
+                return float(t), (self.rng.random(n) if t > 0 else None)
+        draws = array(req["draws"], "draws", "StudentActRequest", dtype="float64", ndim=1)
+        if draws.shape != (n,) or not np.all((draws >= 0) & (draws < 1)):
+            raise WireError("bad_request", f"StudentActRequest.draws: {n} numbers in [0, 1), one per map", "draws")
+        return float(t), draws
 
     def embed(self, maps: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
         """phi_deg (N,) and rre (N, D) of the local maps, from embed/{ws}/lmd (D: the model's input)."""

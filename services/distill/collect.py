@@ -19,6 +19,7 @@ from protocol.embedding import LmdEmbedRequest
 from protocol.sim import ObserveSpec, ResetRequest, StepRequest
 from protocol.student import StudentActRequest
 from protocol.teacher import RanksRequest
+from services.core.draws import episode_draws
 from services.distill import rollouts
 from services.distill.rollouts import Batch
 from services.mesh import retry
@@ -28,6 +29,9 @@ from services.mesh.runtime import ask, publish
 log = logging.getLogger("lmdpgn.distill")
 
 TAG = "kd"
+
+STUDENT_SALT = 37
+"""keys the uniform draws handed to a student that drives the episodes (services/core/draws.py)"""
 
 
 def _raw(a: np.ndarray) -> Image:
@@ -71,9 +75,10 @@ class MeshKdEnv:
         r = self._ask(keys.TEACHER_RANKS, RanksRequest(images=_raw(fpv), safe=NDArray.of(np.asarray(safe, dtype=bool))))
         return r.q.to_numpy(), r.targets.to_numpy()
 
-    def student_act(self, name, maps, safe):
-        r = ask(self.session, keys.STUDENT_ACT, StudentActRequest(local_maps=_raw(maps), safe=NDArray.of(np.asarray(safe, dtype=bool))),
-                timeout=self.timeout, prefix=self.prefix, name=name, workspace=self.workspace)
+    def student_act(self, name, maps, safe, ids, steps):
+        draws = episode_draws(list(ids), [int(t) for t in steps], salt=STUDENT_SALT)  # reproducible, as in evaluation
+        req = StudentActRequest(local_maps=_raw(maps), safe=NDArray.of(np.asarray(safe, dtype=bool)), draws=NDArray.of(draws))
+        r = ask(self.session, keys.STUDENT_ACT, req, timeout=self.timeout, prefix=self.prefix, name=name, workspace=self.workspace)
         return np.asarray(r.actions, dtype=np.int64)
 
     def lmd(self, maps):

@@ -97,8 +97,9 @@ class KdEnv(Protocol):
         """(q float (N, 13), targets float (N, 13)), robot frame"""
     def lmd(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(phi_deg (N,), descriptor float (N, D))"""
-    def student_act(self, name: str, maps: np.ndarray, safe: np.ndarray) -> np.ndarray:
-        """int64 (N,) the served student ``name``'s actions, robot frame (behaviour ``student:NAME``)"""
+    def student_act(self, name: str, maps: np.ndarray, safe: np.ndarray, ids: list[str], steps: np.ndarray) -> np.ndarray:
+        """int64 (N,) the served student ``name``'s actions, robot frame (behaviour ``student:NAME``),
+        at the states of episodes ``ids`` after ``steps`` steps (a drawing student's draws depend on them)"""
 
 
 def behaviour_student(behaviour: str) -> str | None:
@@ -155,7 +156,7 @@ def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int]
         for j in range(len(cur.ids)):
             if cur.safe[j].any():  # a state with no safe action teaches nothing
                 out.append((cur.ids[j], int(cur.steps[j]), desc[j], float(phi[j]), t_can[j], s_can[j]))
-        chosen = None if student is None else env.student_act(student, cur.local_map, cur.safe)
+        chosen = None if student is None else env.student_act(student, cur.local_map, cur.safe, list(cur.ids), cur.steps)
         actions = greedy_or_random(np.asarray(q), cur.safe, config.epsilon, rng, chosen)
         nb = env.step(list(ids[live]), actions)
         keep = ~nb.done

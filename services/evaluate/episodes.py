@@ -40,12 +40,16 @@ from protocol.sim import (
 )
 from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
+from services.core.draws import episode_draws
 from services.evaluate.metrics import summarise
 from services.mesh.replicas import SpreadEpisodes
 from services.mesh.retry import ServiceLost, retrying, service_label
 from services.mesh.runtime import NoReply, RemoteError, ask
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
+
+STUDENT_SALT = 31
+"""keys the uniform draws that the evaluator hands a student (services/core/draws.py)"""
 
 MAX_BATCH = 256
 """episodes per step call at most (the simulator takes 1024; 256 is as fast here, bench_sim.py)"""
@@ -153,6 +157,8 @@ class StudentPlanner:
     observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
     timeout: float = 60.0
     """seconds to wait for each answer"""
+    temperature: float | None = None
+    """the student's acting temperature (StudentActRequest); None: its own"""
 
     def __post_init__(self):
         self.name = self.name or f"student:{self.student}"
@@ -165,7 +171,10 @@ class StudentPlanner:
 
     def act(self, states, obs, index):
         safe = np.array([s.safe for s in states], dtype=bool)
-        req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe))
+        # a student that draws its actions draws them from these: the same episodes act alike on every run
+        draws = episode_draws([s.episode for s in states], [s.step for s in states], salt=STUDENT_SALT)
+        req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe), temperature=self.temperature,
+                                draws=NDArray.of(draws))
         return ask(self.session, keys.STUDENT_ACT, req, timeout=self.timeout, prefix=self.prefix, name=self.student,
                    workspace=self.workspace).actions
 

@@ -51,13 +51,42 @@ def canonical_probs(model: nn.Module, descriptors: np.ndarray, batch: int = 4096
     return (torch.cat(out) if out else torch.zeros((0, 13))).numpy().astype(np.float32)
 
 
-def act(probs_robot: np.ndarray, safe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+ACT_TEMPERATURE = 0.2
+"""The student draws its action with probability proportional to p^(1/T) over the safe actions.
+A memoryless policy on an aliased observation (one descriptor for every pose of a place) repeats
+itself: argmax (T = 0) sent a robot that reached the goal's cell round the same loop until the
+step limit (Singh, Jaakkola & Jordan 1994: a stochastic memoryless policy can do arbitrarily
+better than any deterministic one). Measured (README, "The student acts by drawing"): on the demo's
+data, five seeds, T in 0.1-0.3 all beat argmax by far and 0.5 lost again."""
+
+
+def act(probs_robot: np.ndarray, safe: np.ndarray, temperature: float = 0.0,
+        draws: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(actions int64 (N,), probabilities renormalised over the safe actions), robot frame.
 
-    Ties go to the lowest index; a row with no safe action answers 0 and all-zero probabilities.
+    ``temperature`` 0: the most probable safe action, ties to the lowest index. Above 0: the action
+    drawn with probability proportional to p^(1/temperature) over the safe actions, by inverse CDF
+    of ``draws`` (N,) uniform in [0, 1) (the first action, in index order, whose cumulative weight
+    exceeds draw x total), so that equal draws give equal actions. A row with no safe action answers
+    0 and all-zero probabilities.
     """
     p = np.where(safe, probs_robot, 0.0).astype(np.float64)
     tot = p.sum(axis=1, keepdims=True)
     p = np.divide(p, tot, out=np.zeros_like(p), where=tot > 0)
     masked = np.where(safe, p, -1.0)
-    return np.where(safe.any(axis=1), np.argmax(masked, axis=1), 0).astype(np.int64), p.astype(np.float32)
+    greedy = np.argmax(masked, axis=1)
+    if temperature > 0:
+        if draws is None or np.shape(draws) != (len(p),):
+            raise ValueError(f"draws: want ({len(p)},) uniform numbers for temperature {temperature}, got {np.shape(draws)}")
+        with np.errstate(divide="ignore"):
+            logw = np.log(p) / temperature  # in logs: p^(1/T) of a small p underflows at small T
+        top = np.max(logw, axis=1, keepdims=True)
+        w = np.where(p > 0, np.exp(logw - np.where(np.isfinite(top), top, 0.0)), 0.0)
+        cum = np.cumsum(w, axis=1)
+        u = np.asarray(draws, dtype=np.float64)[:, None] * cum[:, -1:]
+        pick = (cum <= u).sum(axis=1)
+        # a draw rounded up to the total would pick past the last weighted action: take that one
+        last = w.shape[1] - 1 - np.argmax((w > 0)[:, ::-1], axis=1)
+        pick = np.minimum(pick, last)
+        greedy = np.where(cum[:, -1] > 0, pick, greedy)
+    return np.where(safe.any(axis=1), greedy, 0).astype(np.int64), p.astype(np.float32)

@@ -10,6 +10,7 @@ while the service runs is served without a restart. Wiring only: the logic is ml
 from __future__ import annotations
 
 import logging
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from services.mesh.runtime import (
     ask,
     wait_for_signal,
 )
-from services.student.mlp import act, canonical_probs, input_dim
+from services.student.mlp import ACT_TEMPERATURE, act, canonical_probs, input_dim
 from services.student.train import StudentError, load_student, student_path
 
 log = logging.getLogger("lmdpgn.student")
@@ -43,6 +44,8 @@ class Student:
         self.prefix = prefix
         self._files: FileCache[tuple[object, dict]] = FileCache()
         self.on_new_workspace = lambda ws: None
+        self.rng = np.random.default_rng()  # for requests without draws: any robot's, not reproducible
+        self._rng_lock = threading.Lock()
 
     def model(self, workspace: str):
         path = student_path(self.data_dir, workspace, self.name)
@@ -67,6 +70,18 @@ class Student:
         n_maps = 1 if req.local_maps.format == "png" or len(req.local_maps.array.shape) == 3 else req.local_maps.array.shape[0]
         if n_maps != safe.shape[0]:
             raise ServiceError("bad_request", f"{n_maps} local maps but {safe.shape[0]} safe masks", "local_maps")
+        temperature = ACT_TEMPERATURE if req.temperature is None else req.temperature
+        draws = None
+        if req.draws is not None:
+            draws = req.draws.to_numpy()
+            if req.draws.dtype != "float64" or draws.shape != (safe.shape[0],):
+                raise ServiceError("bad_request", f"draws must be float64 ({safe.shape[0]},), one per map, got "
+                                   f"{req.draws.dtype} {draws.shape}", "draws")
+            if not np.all((draws >= 0) & (draws < 1)):
+                raise ServiceError("bad_request", "draws must lie in [0, 1)", "draws")
+        elif temperature > 0:
+            with self._rng_lock:  # a Generator is not safe to share between worker threads
+                draws = self.rng.random(safe.shape[0])
         model = self.model(workspace)  # after the request is checked: a client's mistake is named first
         try:
             r = ask(self.session, keys.EMBED_LMD, LmdEmbedRequest(maps=req.local_maps), timeout=30.0, prefix=self.prefix,
@@ -82,7 +97,7 @@ class Student:
                                f"descriptors but the embedding service answers {descriptors.shape[1:]}: retrain it with "
                                f"`lmdpgn train student --workspace {workspace} --name {self.name}`")
         probs = canonical_to_robot_actions(canonical_probs(model, descriptors), np.asarray(r.phi_deg, dtype=np.float64))
-        actions, p = act(probs, safe)
+        actions, p = act(probs, safe, temperature, draws)
         return StudentActReply(actions=actions.tolist(), probs=NDArray.of(p))
 
 

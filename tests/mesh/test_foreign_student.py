@@ -27,7 +27,7 @@ import pytest
 
 from protocol import keys
 from protocol.actions import canonical_to_robot_actions, robot_to_canonical_actions
-from protocol.codec import decode_error
+from protocol.codec import decode_error, encode
 from protocol.common import ErrorCode, Image, NDArray, Pose
 from protocol.embedding import LmdEmbedReply
 from protocol.mesh import HealthReply, HealthRequest
@@ -105,9 +105,11 @@ class Mesh:
     def stderr(self) -> str:
         return self.err.read_text()
 
-    def act(self, local_maps: Image, safe: np.ndarray) -> StudentActReply:
-        return ask(self.session, keys.STUDENT_ACT, StudentActRequest(local_maps=local_maps, safe=NDArray.of(safe)),
-                   timeout=20.0, prefix=self.prefix, name=NAME, workspace=WS)
+    def act(self, local_maps: Image, safe: np.ndarray, temperature: float | None = 0.0, draws=None) -> StudentActReply:
+        """Its reply; greedy (temperature 0) unless told otherwise."""
+        req = StudentActRequest(local_maps=local_maps, safe=NDArray.of(safe), temperature=temperature,
+                                draws=None if draws is None else NDArray.of(np.asarray(draws)))
+        return ask(self.session, keys.STUDENT_ACT, req, timeout=20.0, prefix=self.prefix, name=NAME, workspace=WS)
 
     def live(self) -> bool:
         return ("student", NAME) in alive(self.session, self.prefix, "student", timeout=1.0)
@@ -219,8 +221,32 @@ def test_the_student_planner_scores_the_foreign_student_by_its_name(mesh):
     states = [EpisodeState(episode=f"eval-0-{i}", step=0, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
                            done=False, success=False, path_length_m=0.0, collisions=0) for i, s in enumerate(safe)]
     obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
-    planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix)
+    planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix, temperature=0.0)
     assert planner.act(states, obs, list(range(5))) == mesh.act(obs.local_map, safe).actions
+
+
+def test_at_a_temperature_the_foreign_student_draws_by_the_requests_draws_as_the_schema_says(mesh):
+    places, m, jitter, safe = _rows(3, 40)
+    draws = np.random.default_rng(3).random(len(places))
+    reply = mesh.act(raw(maps(places, m, jitter)), safe, temperature=0.5, draws=draws)
+    p = reply.probs.to_numpy().astype(np.float64)
+    for a, row, s, u in zip(reply.actions, p, safe, draws):
+        if not s.any():
+            assert a == 0
+            continue
+        w = np.where(s, row, 0.0) ** 2  # p^(1/T), T = 0.5
+        cum = np.cumsum(w)
+        assert a == int(np.flatnonzero(cum > u * cum[-1])[0]), (a, row, u)
+
+
+@pytest.mark.parametrize("field,value", [("temperature", -1.0), ("temperature", True), ("draws", "x")])
+def test_a_bad_temperature_or_draws_is_bad_request_on_its_field(mesh, field, value):
+    places, m, jitter, safe = _rows(4, 2)
+    req = StudentActRequest(local_maps=raw(maps(places, m, jitter)), safe=NDArray.of(safe))
+    wire = msgpack.unpackb(encode(req), raw=False)
+    wire[field] = value
+    err = _raw_query(mesh, msgpack.packb(wire, use_bin_type=True))
+    assert (err.code, err.field) == (ErrorCode.bad_request, field), err.message
 
 
 # -- errors and health -----------------------------------------------------------------------------

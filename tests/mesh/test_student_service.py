@@ -145,9 +145,26 @@ def mesh(router, client, mesh_cfg, tmp_path):
     emb.close()
 
 
-def act(mesh, local_maps: Image, safe: np.ndarray):
-    return ask(mesh.session, keys.STUDENT_ACT, StudentActRequest(local_maps=local_maps, safe=NDArray.of(safe)),
-               timeout=30.0, prefix=mesh.prefix, name=NAME, workspace=WS)
+def act(mesh, local_maps: Image, safe: np.ndarray, temperature: float | None = 0.0, draws: np.ndarray | None = None):
+    """The student's reply; greedy (temperature 0) unless told otherwise."""
+    req = StudentActRequest(local_maps=local_maps, safe=NDArray.of(safe), temperature=temperature,
+                            draws=None if draws is None else NDArray.of(np.asarray(draws)))
+    return ask(mesh.session, keys.STUDENT_ACT, req, timeout=30.0, prefix=mesh.prefix, name=NAME, workspace=WS)
+
+
+def drawn(p: np.ndarray, safe: np.ndarray, temperature: float, draws: np.ndarray) -> list[int]:
+    """The actions a drawing student must answer, written out: weights p^(1/T) on the safe actions,
+    the first action (index order) whose running sum exceeds draw x total; 0 with nothing safe."""
+    out = []
+    for row, s, u in zip(p.astype(np.float64), safe, draws):
+        w = [row[k] ** (1 / temperature) if s[k] and row[k] > 0 else 0.0 for k in range(13)]
+        run, pick = 0.0, None
+        for k in range(13):
+            run += w[k]
+            if pick is None and w[k] > 0 and run > u * sum(w):
+                pick = k
+        out.append(pick if pick is not None else (int(np.flatnonzero(s)[0]) if s.any() else 0))
+    return out
 
 
 def _cases(seed: int = 1, n: int = 24):
@@ -213,9 +230,53 @@ def test_the_student_planner_answers_the_students_actions(mesh, models):
     states = [EpisodeState(episode=f"eval-0-{i}", step=0, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
                            done=False, success=False, path_length_m=0.0, collisions=0) for i, s in enumerate(safe)]
     obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
-    planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix)
+    planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix, temperature=0.0)
     assert planner.name == f"student:{NAME}" and planner.observe.local_map and not planner.observe.fpv
     assert planner.act(states, obs, list(range(len(states)))) == expected(models[0], places, m, safe)[0].tolist()
+
+
+# -- drawing ---------------------------------------------------------------------------------------
+
+def test_at_a_temperature_the_action_is_drawn_from_the_safe_probabilities_by_the_requests_draws(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(5, 40)
+    draws = np.random.default_rng(5).random(len(places))
+    _, p = expected(models[0], places, m, safe)
+    for t in (0.2, 1.0, 3.0):
+        reply = act(mesh, raw(maps(places, m, jitter)), safe, temperature=t, draws=draws)
+        assert reply.actions == drawn(p, safe, t, draws), t
+
+
+def test_equal_draws_give_equal_actions_and_other_draws_other_actions(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, safe = np.zeros(64, int), np.zeros(64, int), np.ones((64, 13), bool)
+    draws = np.linspace(0, 0.999, 64)
+    a = act(mesh, raw(maps(places, m)), safe, temperature=5.0, draws=draws).actions
+    assert a == act(mesh, raw(maps(places, m)), safe, temperature=5.0, draws=draws).actions
+    assert len(set(a)) > 1  # a warm student at one place spreads its actions over its draws
+
+
+def test_without_draws_the_student_draws_its_own_safe_actions_at_its_own_temperature(mesh, models):
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(6, 200)
+    actions = act(mesh, raw(maps(places, m, jitter)), safe, temperature=None).actions
+    assert actions[0] == 0 and all(safe[i, a] for i, a in enumerate(actions) if safe[i].any())
+
+
+def test_the_student_planner_hands_the_student_one_draw_per_episode_and_step(mesh, models):
+    from services.core.draws import episode_draws
+    from services.evaluate.episodes import STUDENT_SALT
+    from services.student.mlp import ACT_TEMPERATURE
+
+    save(mesh.data_dir, models[0])
+    places, m, jitter, safe = _cases(7, 8)
+    ids, steps = [f"eval.x.1-3-{i}" for i in range(8)], [i % 3 for i in range(8)]
+    states = [EpisodeState(episode=e, step=t, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
+                           done=False, success=False, path_length_m=0.0, collisions=0) for e, t, s in zip(ids, steps, safe)]
+    obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
+    got = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix).act(states, obs, list(range(8)))
+    _, p = expected(models[0], places, m, safe)
+    assert got == drawn(p, safe, ACT_TEMPERATURE, episode_draws(ids, steps, salt=STUDENT_SALT))
 
 
 # -- models ----------------------------------------------------------------------------------------
@@ -295,6 +356,35 @@ def test_one_map_with_as_many_safe_masks_as_its_height_is_bad_request_on_local_m
     with pytest.raises(RemoteError) as info:
         act(mesh, raw(maps([0], [0])[0]), np.ones((SIZE, 13), bool))
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "local_maps")
+
+
+BAD_DRAWS = {
+    "float32": lambda n: np.full(n, 0.5, np.float32),
+    "too-few": lambda n: np.full(n - 1, 0.5),
+    "2d": lambda n: np.full((n, 1), 0.5),
+    "one": lambda n: np.full(n, 1.0),
+    "negative": lambda n: np.full(n, -0.1),
+    "nan": lambda n: np.full(n, np.nan),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_DRAWS), ids=list(BAD_DRAWS))
+def test_bad_draws_are_bad_request_on_draws_and_the_next_request_is_answered(mesh, models, case):
+    save(mesh.data_dir, models[0])
+    with pytest.raises(RemoteError) as info:
+        act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=BAD_DRAWS[case](2))
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "draws"), info.value.error.message
+    assert len(act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=[0.1, 0.9]).actions) == 2
+
+
+@pytest.mark.parametrize("t", [-0.1, 100.5, float("inf")])
+def test_a_temperature_out_of_range_is_bad_request_on_temperature(mesh, models, t):
+    save(mesh.data_dir, models[0])
+    req = StudentActRequest.model_construct(local_maps=raw(maps([0], [0])), safe=NDArray.of(np.ones((1, 13), bool)),
+                                            temperature=t, draws=None)  # unchecked here: the service must refuse it
+    with pytest.raises(RemoteError) as info:
+        ask(mesh.session, keys.STUDENT_ACT, req, timeout=30.0, prefix=mesh.prefix, name=NAME, workspace=WS)
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "temperature"), info.value.error.message
 
 
 def test_local_maps_the_embedding_service_refuses_are_bad_request_on_local_maps(mesh, models):

@@ -599,7 +599,7 @@ class StudentDriven(ToyWorld):
     def student_choice(safe: np.ndarray) -> np.ndarray:
         return (12 - np.argmax(safe[:, ::-1], axis=1)).astype(np.int64)
 
-    def student_act(self, name, maps, safe):
+    def student_act(self, name, maps, safe, ids, steps):
         assert name == "s1"
         out = self.student_choice(safe)
         self.chosen += [int(a) for a in out]

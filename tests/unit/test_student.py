@@ -116,6 +116,51 @@ def test_act_answers_the_only_safe_action_even_when_the_student_gives_it_no_prob
     assert actions.tolist() == [8]
 
 
+def test_a_drawing_act_picks_the_first_action_whose_cumulative_weight_exceeds_the_draw():
+    p = np.zeros((4, 13))
+    p[:, [2, 5, 9]] = [0.2, 0.3, 0.5]
+    safe = np.ones((4, 13), bool)
+    actions, _ = act(p, safe, temperature=1.0, draws=np.array([0.0, 0.19, 0.21, 0.99]))
+    assert actions.tolist() == [2, 2, 5, 9]
+
+
+def test_a_drawing_act_sharpens_by_the_temperature():
+    p = np.zeros((1, 13))
+    p[0, [3, 4]] = [0.4, 0.6]  # at T = 0.5 the weights are 0.16 : 0.36, so action 3 up to 0.16 / 0.52
+    safe = np.ones((1, 13), bool)
+    assert act(p, safe, 0.5, np.array([0.30]))[0].tolist() == [3]
+    assert act(p, safe, 0.5, np.array([0.31]))[0].tolist() == [4]
+
+
+def test_a_drawing_act_never_draws_an_unsafe_action_and_reaches_every_safe_one():
+    rng = np.random.default_rng(3)
+    p = np.tile(rng.dirichlet(np.ones(13)), (2000, 1))
+    safe = np.tile(rng.random(13) < 0.5, (2000, 1))
+    safe[:, 0] = True
+    actions, _ = act(p, safe, 1.0, rng.random(2000))
+    assert set(actions.tolist()) == set(np.flatnonzero(safe[0]).tolist())
+
+
+def test_a_drawing_act_at_a_tiny_temperature_is_the_argmax_without_underflow():
+    p = np.random.default_rng(4).dirichlet(np.ones(13), 50) * 1e-30
+    safe = np.ones((50, 13), bool)
+    actions, _ = act(p, safe, 1e-3, np.full(50, 0.999999))
+    assert actions.tolist() == act(p, safe)[0].tolist()
+
+
+def test_a_draw_of_almost_one_still_picks_a_safe_action():
+    p = np.zeros((1, 13))
+    p[0, [1, 6]] = 0.5
+    safe = np.zeros((1, 13), bool)
+    safe[0, [1, 6, 12]] = True  # 12 is safe but the student gives it nothing
+    assert act(p, safe, 1.0, np.array([np.nextafter(1.0, 0.0)]))[0].tolist() == [6]
+
+
+def test_a_drawing_act_needs_one_draw_per_row():
+    with pytest.raises(ValueError, match="draws"):
+        act(np.ones((2, 13)) / 13, np.ones((2, 13), bool), 1.0, np.array([0.5]))
+
+
 # -- train -----------------------------------------------------------------------------------------
 
 def toy_places(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
