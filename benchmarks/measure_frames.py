@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/measure_frames.py stability                 # all three workspaces
     .venv/bin/python benchmarks/measure_frames.py stability --workspace office --places 100 --moves 300
+    .venv/bin/python benchmarks/measure_frames.py stability --clean-only --compass 30000   # + the learned compass
     .venv/bin/python benchmarks/measure_frames.py cells                     # frames mixed in a place cell
     .venv/bin/python benchmarks/measure_frames.py train --workspace apartment   # 10x5 / 20x10 ablation
 
@@ -17,6 +18,10 @@ criterion. For each reference region / criterion (``services.embedding.lmd.Refer
   new random heading; the fraction of moves whose canonical axis stays within 15 degrees, and
   the median absolute change;
 - ms per map of ``find_phi`` (wall clock on a shared machine: expect spread).
+
+``--compass N`` adds the row ``walls + learned compass`` (services/embedding/compass.py): a compass
+trained here on N local maps at random poses of the workspace (its own seed, none of the measured
+poses), one thread, then phi = a0 + 90 k of its choice.
 
 The row ``wall axis only (mod 90)`` is a reference, not a criterion: ``lmd.wall_axis`` alone,
 scored modulo 90 degrees (a frame known up to quarter turns).
@@ -112,7 +117,8 @@ def mod90_scores(rposes, ra, sposes, pairs, sa, tol: float = 15.0) -> dict:
     return out
 
 
-def run(name: str, places: int, moves: int, seed: int, noises=(False, True)) -> dict:
+def run(name: str, places: int, moves: int, seed: int, noises=(False, True), compass_maps: int = 0,
+        compass_epochs: int = 10) -> dict:
     from services.sim.workspaces import load_workspace
 
     ws = load_workspace(name)
@@ -124,6 +130,16 @@ def run(name: str, places: int, moves: int, seed: int, noises=(False, True)) -> 
     rposes = np.concatenate([np.repeat(P, N_HEADINGS, axis=0), psi.reshape(-1, 1)], axis=1)
     sposes, pairs = stability_poses(fits, random_places(ws, moves, seed + 1), seed + 1)
     res: dict = {}
+    learned = None
+    if compass_maps:
+        from services.embedding import compass
+
+        crng = np.random.default_rng(seed + 2)
+        cposes = np.column_stack([random_places(ws, compass_maps, seed + 2), crng.uniform(0.0, 360.0, compass_maps)])
+        cmaps = render_batched(render, cposes, "local_map", 51, False, seed + 2)
+        learned, info = compass.train_compass(cmaps, cposes[:, 2], compass.Config(epochs=compass_epochs),
+                                              progress=lambda e, acc: log.info("%s compass epoch %d: held-out %.3f", name, e, acc))
+        log.info("%s compass: %s", name, {k: v for k, v in info.items() if k != "val_curve"})
     for noise in noises:
         tag = "noise" if noise else "clean"
         rmaps = render_batched(render, rposes, "local_map", 51, noise, seed)
@@ -136,6 +152,14 @@ def run(name: str, places: int, moves: int, seed: int, noises=(False, True)) -> 
             ms = (time.perf_counter() - t) * 1e3 / (len(rmaps) + len(smaps))
             rows[label] = {**agreement(psi, rphi.reshape(-1, N_HEADINGS)), **spatial_stability(sposes, pairs, sphi),
                            "ms_per_map": ms, "region": region.to_dict()}
+        if learned is not None:
+            t = time.perf_counter()
+            rphi = compass.find_phi(learned, rmaps)
+            sphi = compass.find_phi(learned, smaps)
+            ms = (time.perf_counter() - t) * 1e3 / (len(rmaps) + len(smaps))
+            rows["walls + learned compass (quadrant by a CNN)"] = {**agreement(psi, rphi.reshape(-1, N_HEADINGS)),
+                                                                  **spatial_stability(sposes, pairs, sphi), "ms_per_map": ms,
+                                                                  "compass": {k: v for k, v in info.items()}}
         # reference: the wall axis alone, scored modulo 90 degrees
         t = time.perf_counter()
         ra, _ = lmd.wall_axis(rmaps)
@@ -238,6 +262,9 @@ def main(argv=None) -> None:
     ap.add_argument("--moves", type=int, default=600, help="places for the spatial stability (x3 maps)")
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--clean-only", action="store_true", help="skip the SLAM-noise maps")
+    ap.add_argument("--compass", type=int, default=0, metavar="N",
+                    help="stability: also train a learned compass on N maps and add its row (default 0: no)")
+    ap.add_argument("--compass-epochs", type=int, default=10, help="stability: the compass's epochs (default 10)")
     ap.add_argument("--out", default=None, help="JSON results (default run/bench/frames_{what}.json)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -246,7 +273,7 @@ def main(argv=None) -> None:
     for n in names:
         t = time.perf_counter()
         if a.what == "stability":
-            out[n] = run(n, a.places, a.moves, a.seed, (False,) if a.clean_only else (False, True))
+            out[n] = run(n, a.places, a.moves, a.seed, (False,) if a.clean_only else (False, True), a.compass, a.compass_epochs)
             print(table(n, out[n]), flush=True)
         elif a.what == "cells":
             out[n] = cells(n, a.per_cell, a.seed)

@@ -603,6 +603,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     s.add_argument("--workspace", nargs="+", help=f"sim: workspaces to host, names or workspace YAML files (default {' '.join(DEFAULT_WORKSPACES)})")
     s.add_argument("--data-dir", default="data", help="embedding, teacher, distill, student: the folder whose models/ or kd/ they serve (default data)")
     s.add_argument("--name", default="mlp", help="student: its name on the mesh, student/{name}/{ws}/act (default mlp)")
+    s.add_argument("--temperature", type=_float_range(0, 100), default=None,
+                   help="student: how it acts when a request names no temperature: draws with probability proportional "
+                        "to p^(1/T) over the safe actions, argmax at 0 (DESIGN section 7's rule) (default 0.2, 0..100)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_serve)
 

@@ -37,13 +37,16 @@ from services.student.train import StudentError, load_student, student_path
 log = logging.getLogger("lmdpgn.student")
 
 class Student:
-    def __init__(self, session, name: str, data_dir: str | Path = "data", prefix: str | None = None):
+    def __init__(self, session, name: str, data_dir: str | Path = "data", prefix: str | None = None,
+                 temperature: float = ACT_TEMPERATURE):
         self.session = session
         self.name = name
         self.data_dir = Path(data_dir)
         self.prefix = prefix
         self._files: FileCache[tuple[object, dict]] = FileCache()
         self.on_new_workspace = lambda ws: None
+        self.temperature = temperature
+        """for requests that name none (0: argmax, DESIGN section 7's rule)"""
         self.rng = np.random.default_rng()  # for requests without draws: any robot's, not reproducible
         self._rng_lock = threading.Lock()
 
@@ -70,7 +73,7 @@ class Student:
         n_maps = 1 if req.local_maps.format == "png" or len(req.local_maps.array.shape) == 3 else req.local_maps.array.shape[0]
         if n_maps != safe.shape[0]:
             raise ServiceError("bad_request", f"{n_maps} local maps but {safe.shape[0]} safe masks", "local_maps")
-        temperature = ACT_TEMPERATURE if req.temperature is None else req.temperature
+        temperature = self.temperature if req.temperature is None else req.temperature
         draws = None
         if req.draws is not None:
             draws = req.draws.to_numpy()
@@ -107,12 +110,12 @@ def serve_student(svc: Service, student: Student) -> None:
     svc.ready()
 
 
-def main(cfg: MeshConfig, name: str = "mlp", data_dir: str = "data") -> int:
+def main(cfg: MeshConfig, name: str = "mlp", data_dir: str = "data", temperature: float = ACT_TEMPERATURE) -> int:
     import torch
 
     torch.set_num_threads(1)
     session = open_session(cfg)
-    student = Student(session, name, data_dir, cfg.prefix)
+    student = Student(session, name, data_dir, cfg.prefix, temperature)
     with Service(session, "student", instance=name, prefix=cfg.prefix) as svc:
         serve_student(svc, student)
         wait_for_signal()
@@ -120,5 +123,6 @@ def main(cfg: MeshConfig, name: str = "mlp", data_dir: str = "data") -> int:
 
 
 def run(cfg: MeshConfig, args) -> int:
-    """``lmdpgn serve student [--name mlp] [--data-dir D]`` (services/mesh/table.py)."""
-    return main(cfg, name=args.name or "mlp", data_dir=args.data_dir)
+    """``lmdpgn serve student [--name mlp] [--data-dir D] [--temperature T]`` (services/mesh/table.py)."""
+    t = getattr(args, "temperature", None)
+    return main(cfg, name=args.name or "mlp", data_dir=args.data_dir, temperature=ACT_TEMPERATURE if t is None else t)

@@ -28,7 +28,7 @@ from protocol.sim import EpisodeState, Observations
 from protocol.student import StudentActRequest
 from services.evaluate.episodes import StudentPlanner
 from services.mesh.config import open_session
-from services.mesh.runtime import RemoteError, Service, ServiceError, ask, wait_for
+from services.mesh.runtime import RemoteError, Service, ServiceError, alive, ask, wait_for
 from services.student.mlp import build_mlp
 from services.student.service import Student, serve_student
 from services.student.train import FORMAT, save_student, student_path
@@ -140,7 +140,7 @@ def mesh(router, client, mesh_cfg, tmp_path):
     svc = Service(session, "student", instance=NAME, prefix=mesh_cfg.prefix)
     serve_student(svc, Student(session, NAME, tmp_path, mesh_cfg.prefix))
     wait_for(client, ["embedding", "student"], timeout=30.0, prefix=mesh_cfg.prefix)
-    yield SimpleNamespace(session=client, data_dir=tmp_path, prefix=mesh_cfg.prefix, emb=emb, svc=svc)
+    yield SimpleNamespace(session=client, data_dir=tmp_path, prefix=mesh_cfg.prefix, emb=emb, svc=svc, cfg=mesh_cfg)
     svc.close()
     emb.close()
 
@@ -261,6 +261,21 @@ def test_without_draws_the_student_draws_its_own_safe_actions_at_its_own_tempera
     places, m, jitter, safe = _cases(6, 200)
     actions = act(mesh, raw(maps(places, m, jitter)), safe, temperature=None).actions
     assert actions[0] == 0 and all(safe[i, a] for i, a in enumerate(actions) if safe[i].any())
+
+
+def test_a_student_served_at_temperature_0_answers_the_argmax_when_a_request_names_none(mesh, models):
+    save_student(student_path(mesh.data_dir, WS, "greedy"), models[0], {"format": FORMAT, "workspace": WS, "name": "greedy", "d_in": 50})
+    session = open_session(mesh.cfg)
+    with Service(session, "student", instance="greedy", prefix=mesh.prefix) as svc:
+        serve_student(svc, Student(session, "greedy", mesh.data_dir, mesh.prefix, temperature=0.0))
+        for _ in range(300):  # at most ~30 s
+            if ("student", "greedy") in alive(mesh.session, mesh.prefix, timeout=0.1):
+                break
+        places, m, jitter, safe = _cases(8)
+        req = StudentActRequest(local_maps=raw(maps(places, m, jitter)), safe=NDArray.of(safe),
+                                draws=NDArray.of(np.full(len(places), 0.999)))
+        reply = ask(mesh.session, keys.STUDENT_ACT, req, timeout=30.0, prefix=mesh.prefix, name="greedy", workspace=WS)
+    assert reply.actions == expected(models[0], places, m, safe)[0].tolist()
 
 
 def test_the_student_planner_hands_the_student_one_draw_per_episode_and_step(mesh, models):

@@ -92,6 +92,15 @@ def test_episodes_outside_their_range_are_refused_saying_the_range(episodes, cap
     assert "1..1024" in line or "not a whole number" in line
 
 
+@pytest.mark.parametrize("t", ["-1", "101", "warm"])
+def test_a_student_temperature_outside_0_100_is_refused_in_one_sentence(t, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["serve", "student", "--temperature", t])
+    assert info.value.code == 2
+    line = said(capsys)
+    assert line.startswith("lmdpgn serve: argument --temperature:"), line
+
+
 def test_the_help_of_eval_says_the_range_of_episodes():
     (action,) = [a for a in _parser("eval")._actions if "--episodes" in a.option_strings]
     assert "default 100, 1..1024" in action.help
