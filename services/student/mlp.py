@@ -56,7 +56,7 @@ ACT_TEMPERATURE = 0.2
 A memoryless policy on an aliased observation (one descriptor for every pose of a place) repeats
 itself: argmax (T = 0) sent a robot that reached the goal's cell round the same loop until the
 step limit (Singh, Jaakkola & Jordan 1994: a stochastic memoryless policy can do arbitrarily
-better than any deterministic one). Measured (README, "The student acts by drawing"): on the demo's
+better than any deterministic one). Measured (README, "The student draws its actions"): on the demo's
 data, five seeds, T in 0.1-0.3 all beat argmax by far and 0.5 lost again."""
 
 
