@@ -159,7 +159,7 @@ def run(name: str, places: int, moves: int, seed: int, noises=(False, True), com
             ms = (time.perf_counter() - t) * 1e3 / (len(rmaps) + len(smaps))
             rows["walls + learned compass (quadrant by a CNN)"] = {**agreement(psi, rphi.reshape(-1, N_HEADINGS)),
                                                                   **spatial_stability(sposes, pairs, sphi), "ms_per_map": ms,
-                                                                  "compass": {k: v for k, v in info.items()}}
+                                                                  "compass": dict(info)}
         # reference: the wall axis alone, scored modulo 90 degrees
         t = time.perf_counter()
         ra, _ = lmd.wall_axis(rmaps)

@@ -60,6 +60,8 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="keep the seed{S} students (default: delete them after scoring)")
     ap.add_argument("--greedy-too", action="store_true",
                     help="score each seed also at temperature 0 (argmax), beside the student's own drawing")
+    ap.add_argument("--temperatures", nargs="+", type=float, default=[],
+                    help="score each seed also at these acting temperatures (fields t{T}_success_rate, t{T}_spl)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     ws = a.workspace
@@ -72,7 +74,7 @@ def main() -> int:
         name = f"seed{seed}"
         config = train.Config(workspace=ws, name=name, seed=seed, data_dir=a.data_dir)
         r, scores = train_and_score(session, cfg, config, m.lmd, m.target, m.safe, a.episodes, a.test_seed, keep=a.keep,
-                                    temperatures=(None, 0.0) if a.greedy_too else (None,))
+                                    temperatures=(None, *([0.0] if a.greedy_too else []), *a.temperatures))
         score = scores[0]
         row = {"workspace": ws, "seed": seed, "samples": int(len(m.lmd)), "val_kl": r["val_kl"],
                "val_agreement": r["val_agreement"], "best_epoch": r["best_epoch"], "success_rate": score["success_rate"],
@@ -80,6 +82,8 @@ def main() -> int:
         if a.greedy_too:
             row |= {"greedy_success_rate": scores[1]["success_rate"], "greedy_success_ci95": scores[1]["success_ci95"],
                     "greedy_spl": scores[1]["spl"]}
+        for t, sc in zip(a.temperatures, scores[1 + a.greedy_too:]):
+            row |= {f"t{t:g}_success_rate": sc["success_rate"], f"t{t:g}_spl": sc["spl"]}
         rows.append(row)
         print(json.dumps(row) if a.json else
               f"seed {seed}: success {100 * row['success_rate']:5.1f}% [{100 * row['success_ci95'][0]:.1f}, "
@@ -95,6 +99,9 @@ def main() -> int:
     if a.greedy_too:
         g = np.array([r["greedy_success_rate"] for r in rows])
         summary |= {"greedy_success_mean": float(g.mean()), "greedy_success_sd": float(g.std(ddof=1)) if len(g) > 1 else 0.0}
+    for t in a.temperatures:
+        summary[f"t{t:g}_success_mean"] = float(np.mean([r[f"t{t:g}_success_rate"] for r in rows]))
+        summary[f"t{t:g}_spl_mean"] = float(np.mean([r[f"t{t:g}_spl"] for r in rows]))
     print(json.dumps(summary) if a.json else
           f"\n{ws}: success over {len(s)} seeds mean {100 * s.mean():.1f}%, sd {100 * summary['success_sd']:.1f}, "
           f"range {100 * s.min():.1f}-{100 * s.max():.1f}%"

@@ -67,7 +67,12 @@ def candidates(maps: np.ndarray, jitter_deg: float = 0.0, rng: np.random.Generat
     frames ``a0 + 90 k`` (plus a uniform +-``jitter_deg``, the same for the four of a map)."""
     a0, _ = lmd.wall_axis(maps)
     d = rng.uniform(-jitter_deg, jitter_deg, len(a0)) if jitter_deg and rng is not None else 0.0
-    return a0, np.stack([lmd.rotate_frame(maps, a0 + d + 90.0 * k) for k in range(N_QUADRANTS)], axis=1)
+    return a0, _frames(maps, a0 + d)
+
+
+def _frames(maps: np.ndarray, phi0: np.ndarray) -> np.ndarray:
+    """uint8 (N, 4, S, S, 3): the maps in the frames ``phi0 + 90 k``."""
+    return np.stack([lmd.rotate_frame(maps, phi0 + 90.0 * k) for k in range(N_QUADRANTS)], axis=1)
 
 
 def world_quadrant(psi_deg, a0_deg) -> np.ndarray:
@@ -106,7 +111,7 @@ def find_phi(model: nn.Module, maps: np.ndarray, turns_deg=TURNS_DEG, batch: int
     a0, _ = lmd.wall_axis(maps)
     total = np.zeros((len(maps), N_QUADRANTS))
     for d in turns_deg:
-        cands = np.stack([lmd.rotate_frame(maps, a0 + d + 90.0 * k) for k in range(N_QUADRANTS)], axis=1)
+        cands = _frames(maps, a0 + d)
         for i in range(0, len(cands), batch):
             total[i:i + batch] += torch.log_softmax(_scores(model, cands[i:i + batch]), dim=1).numpy()
     return (a0 + 90.0 * np.argmax(total, axis=1)) % 360.0
