@@ -533,10 +533,14 @@ def _cmd_embed(a):
     with _session(a) as session:
         _check_served(session, _cfg(a).prefix, a.workspace)
         r = jobs.invariance(session, a.workspace, a.places, a.noise, a.seed, _cfg(a).prefix)
-    return _report(a, r, f"{a.workspace}: phi agrees across 12 headings at {100 * r['agree_rate']:.1f}% of {r['places']} places "
-                   f"(noise {'on' if a.noise else 'off'}; mean |phi error| {r['mean_abs_phi_error_deg']:.1f} deg); the canonical "
-                   f"axis stays within 15 deg over {100 * r['move_0_25_within_15']:.1f}% of 0.25 m moves "
-                   f"(median {r['move_0_25_median_deg']:.1f} deg) and {100 * r['move_0_5_within_15']:.1f}% of 0.5 m moves")
+    def line(name: str, m: dict) -> str:
+        return (f"{name}: phi agrees across 12 headings at {100 * m['agree_rate']:.1f}% of {m['places']} places "
+                f"(mean |phi error| {m['mean_abs_phi_error_deg']:.1f} deg); the canonical axis stays within 15 deg over "
+                f"{100 * m['move_0_25_within_15']:.1f}% of 0.25 m moves (median {m['move_0_25_median_deg']:.1f} deg) "
+                f"and {100 * m['move_0_5_within_15']:.1f}% of 0.5 m moves")
+
+    return _report(a, r, f"{a.workspace}, noise {'on' if a.noise else 'off'}\n  " + line(f"served LMD ({r['model']})", r)
+                   + "\n  " + line("baseline, the paper's entropy", r["baseline"]))
 
 
 def _cmd_demo(a):
@@ -740,7 +744,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_ranks)
 
     s = sub.add_parser("embed", allow_abbrev=False, help="embedding measurements")
-    s.add_argument("what", choices=["invariance"], help="invariance: phi over 12 headings and under small moves")
+    s.add_argument("what", choices=["invariance"], help="invariance: phi over 12 headings and under small moves, of the "
+                   "served LMD (embed/{ws}/lmd) beside the paper's entropy criterion")
     s.add_argument("--workspace", required=True, help="a workspace a simulator and the embedding service serve")
     s.add_argument("--places", type=_int_range(1, EMBED_MAX_PLACES), default=200,
                    help=f"random places to measure at (default 200, 1..{EMBED_MAX_PLACES})")

@@ -9,6 +9,8 @@ sees half a file. ``meta`` records what is needed to rebuild and to check the mo
   ``input_size`` (pixels);
 - ``place_grid`` (``PlaceGrid.to_dict()``: free-space bbox and the 10 x 5 layout);
 - ``rre_k`` (default top-K of the embedding), ``lmd_region`` (reference-region settings, LMD);
+- ``compass`` (its training metrics), with the compass's weights beside the classifier's as
+  ``compass_state_dict``, when the region's criterion is learned (``walls_compass``);
 - ``seed``, ``run_name``, ``metrics`` (held-out accuracies, train seconds), ``config``.
 """
 
@@ -33,8 +35,8 @@ from protocol.limits import (
 from protocol.version import SCHEMA_VERSION
 from services.core.atomic import write_atomic
 from services.core.rre import rre
-from services.embedding import nets
-from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, canonicalise
+from services.embedding import compass, nets
+from services.embedding.lmd import DEFAULT_REGION, LEARNED_CRITERIA, ReferenceRegion, canonicalise
 from services.embedding.places import PlaceGrid
 
 ARTEFACT_FORMAT = 1
@@ -69,8 +71,9 @@ def artefact_path(models_dir, workspace: str, kind: str) -> Path:
     return Path(models_dir) / keys.check_param("workspace", workspace) / f"{kind}.pt"
 
 
-def save_artefact(path, model: nn.Module, meta: dict) -> Path:
-    """Write ``model``'s state dict and ``meta`` (format and schema version added) atomically."""
+def save_artefact(path, model: nn.Module, meta: dict, extra: dict | None = None) -> Path:
+    """Write ``model``'s state dict and ``meta`` (format and schema version added) atomically;
+    ``extra``: more state dicts under their own keys (``compass_state_dict``)."""
     path = Path(path)
     meta = {**meta, "format": ARTEFACT_FORMAT, "schema_version": SCHEMA_VERSION,
             "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S")}
@@ -78,6 +81,8 @@ def save_artefact(path, model: nn.Module, meta: dict) -> Path:
     if missing:
         raise ValueError(f"artefact metadata lacks {missing}")
     blob = {"meta": meta, "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
+    for key, state in (extra or {}).items():
+        blob[key] = {k: v.detach().cpu() for k, v in state.items()}
     return write_atomic(path, lambda f: torch.save(blob, f))
 
 
@@ -117,8 +122,23 @@ def load_artefact(path, expected_workspace: str, expected_kind: str | None = Non
     model.eval()
     model.input_size = int(meta["input_size"])  # type: ignore[attr-defined]
     if meta["kind"] == "lmd":
-        model.lmd_region = ReferenceRegion.from_dict(meta.get("lmd_region") or {})  # type: ignore[attr-defined]
+        region = ReferenceRegion.from_dict(meta.get("lmd_region") or {})
+        model.lmd_region = region  # type: ignore[attr-defined]
+        model.lmd_compass = _load_compass(path, blob, region, int(meta["input_size"]))  # type: ignore[attr-defined]
     return Artefact(model, meta, path)
+
+
+def _load_compass(path: Path, blob: dict, region: ReferenceRegion, size: int):
+    """The compass a learned criterion needs, as find_phi takes it; None for the others."""
+    if region.criterion not in LEARNED_CRITERIA:
+        return None
+    state = blob.get("compass_state_dict")
+    if not isinstance(state, dict):
+        raise ArtefactError(f"model file {path} uses criterion {region.criterion!r} but carries no compass: retrain it")
+    try:
+        return compass.phi_fn(compass.from_state_dict(state, size))
+    except (RuntimeError, ValueError, TypeError, KeyError) as e:
+        raise ArtefactError(f"model file {path} has a compass that does not fit its maps ({e})") from e
 
 
 def _check_sizes(path: Path, meta: dict) -> None:
@@ -170,10 +190,13 @@ def embed_lmd(model: nn.Module, maps: np.ndarray, k: int, region: ReferenceRegio
 
     Maps of another size are resampled (nearest, no new colours) to ``model.input_size``, then
     canonicalised with ``region`` (default: the one the model was trained with, which
-    :func:`load_artefact` attaches as ``model.lmd_region``, else ``DEFAULT_REGION``).
+    :func:`load_artefact` attaches as ``model.lmd_region``, else ``DEFAULT_REGION``) and, for a
+    learned criterion, the compass it attaches as ``model.lmd_compass``.
     """
     size = int(getattr(model, "input_size", maps.shape[1]))
     maps = _resize(np.asarray(maps), size, cv2.INTER_NEAREST)
-    phi, canon = canonicalise(maps, region or getattr(model, "lmd_region", DEFAULT_REGION))
+    region = region or getattr(model, "lmd_region", DEFAULT_REGION)
+    chooser = getattr(model, "lmd_compass", None) if region.criterion in LEARNED_CRITERIA else None
+    phi, canon = canonicalise(maps, region, chooser)
     p = predict_proba(model, canon)
     return phi, rre(p, k), np.argmax(p, axis=1).astype(np.int64)

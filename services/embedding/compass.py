@@ -24,6 +24,7 @@ world heading, degrees counter-clockwise from +x. Measured in benchmarks/measure
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass
 
@@ -115,6 +116,27 @@ def find_phi(model: nn.Module, maps: np.ndarray, turns_deg=TURNS_DEG, batch: int
         for i in range(0, len(cands), batch):
             total[i:i + batch] += torch.log_softmax(_scores(model, cands[i:i + batch]), dim=1).numpy()
     return (a0 + 90.0 * np.argmax(total, axis=1)) % 360.0
+
+
+def phi_fn(model: nn.Module) -> lmd.CompassFn:
+    """The compass as :func:`lmd.find_phi` takes it (criterion ``"walls_compass"``)."""
+    return lambda maps: find_phi(model, maps)
+
+
+def fingerprint(model: nn.Module) -> str:
+    """A short hash of the weights: the key of data sets canonicalised by this compass."""
+    h = hashlib.sha1()
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:8]
+
+
+def from_state_dict(state: dict, size: int) -> nn.Module:
+    """Rebuild a saved compass for maps of side ``size`` (raises RuntimeError on a mismatch)."""
+    model = build_compass(size)
+    model.load_state_dict(state)
+    return model.eval()
 
 
 def train_compass(maps: np.ndarray, psi_deg: np.ndarray, config: Config = Config(), progress=None

@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from services.core.atomic import write_atomic
-from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, canonicalise
+from services.embedding.lmd import DEFAULT_REGION, CompassFn, ReferenceRegion, canonicalise
 from services.embedding.places import FitsFn, PlaceGrid, sample_poses_per_class
 
 log = logging.getLogger(__name__)
@@ -142,27 +142,44 @@ def build_fpv_dataset(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class
 
 def build_lmd_dataset(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class: int, seed: int,
                       map_size: int = 51, *, workspace: str, noise: bool = False,
-                      region: ReferenceRegion = DEFAULT_REGION,
-                      data_dir: str | os.PathLike | None = "data", tag: str = "",
+                      region: ReferenceRegion = DEFAULT_REGION, compass: CompassFn | None = None,
+                      compass_key: str = "", data_dir: str | os.PathLike | None = "data", tag: str = "",
                       batch: int = RENDER_BATCH) -> PlaceData:
     """Canonical local maps labelled with their cell (50): ``per_class`` poses per cell.
 
     Headings are uniform over [0, 360) (the class has no heading). Maps are canonicalised with
-    ``region`` (:func:`lmd.canonicalise`); ``phi`` is returned alongside. The cache key holds a
-    hash of the region settings.
+    ``region`` (:func:`lmd.canonicalise`; ``compass`` for a learned criterion); ``phi`` is
+    returned alongside. The cache key holds a hash of the region settings and, with a compass,
+    ``compass_key`` (:func:`services.embedding.compass.fingerprint`): maps canonicalised by one
+    compass are never served to another.
     """
-    path = _cache_path(data_dir or ".", workspace, "lmd", map_size, per_class, seed, noise, tag, region_key(region))
+    if compass is not None and data_dir is not None and not compass_key:
+        raise ValueError("a data set canonicalised by a compass is cached only under its compass_key")
+    extra = region_key(region) + (f"_c{compass_key}" if compass is not None else "")
+    path = _cache_path(data_dir or ".", workspace, "lmd", map_size, per_class, seed, noise, tag, extra)
     if data_dir is not None and (hit := _load_cached(path, grid)) is not None:
         log.info("loaded %s (%d maps)", path, len(hit.labels))
         return hit
     rng = np.random.default_rng(seed)
     s = sample_poses_per_class(fits, grid, per_class, rng, classes="lmd")
     raw = render_batched(render, s.poses, "local_map", map_size, noise, seed, batch, desc=f"local maps {workspace}")
-    phi, canon = canonicalise(raw, region)
+    phi, canon = canonicalise(raw, region, compass)
     d = PlaceData(canon, s.labels, s.poses, phi, s.empty)
     if data_dir is not None:
         _save(path, grid, d)
     return d
+
+
+def build_raw_local_maps(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class: int, seed: int,
+                         map_size: int = 51, *, workspace: str, noise: bool = False,
+                         batch: int = RENDER_BATCH) -> PlaceData:
+    """Egocentric local maps as rendered (not canonicalised, ``phi`` zeros), ``per_class`` poses per
+    cell, headings uniform: the training maps of a learned frame (services/embedding/compass.py).
+    Not cached (30,000 maps are 230 MB; the artefact that they train is kept instead)."""
+    rng = np.random.default_rng(seed)
+    s = sample_poses_per_class(fits, grid, per_class, rng, classes="lmd")
+    raw = render_batched(render, s.poses, "local_map", map_size, noise, seed, batch, desc=f"compass maps {workspace}")
+    return PlaceData(raw, s.labels, s.poses, np.zeros(len(s.labels)), s.empty)
 
 
 def epoch_seed(seed: int, epoch: int) -> int:

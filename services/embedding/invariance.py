@@ -28,9 +28,20 @@ from typing import Callable
 import numpy as np
 
 from services.embedding.dataset import RenderFn, render_batched
-from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, find_phi
+from services.embedding.lmd import DEFAULT_REGION, CompassFn, ReferenceRegion, find_phi
 
 N_HEADINGS = 12
+
+PhiFn = Callable[[np.ndarray], np.ndarray]
+"""``phi_of(maps uint8 (N, S, S, 3)) -> phi (N,)`` degrees, robot frame: any frame to measure
+(the served LMD's through ``embed/{ws}/lmd``, say); default ``find_phi(maps, region, compass)``."""
+
+
+def _phi(maps: np.ndarray, region: ReferenceRegion, compass: CompassFn | None, phi_of: PhiFn | None) -> np.ndarray:
+    phi = np.asarray(phi_of(maps) if phi_of is not None else find_phi(maps, region, compass), dtype=np.float64)
+    if phi.shape != (len(maps),):
+        raise ValueError(f"phi of shape {phi.shape} for {len(maps)} maps")
+    return phi
 
 
 def circular_diff(a, b) -> np.ndarray:
@@ -55,12 +66,13 @@ def agreement(psi: np.ndarray, phi: np.ndarray, tol_deg: float = 15.0) -> dict:
 
 
 def measure_invariance(render: RenderFn, places: np.ndarray, noise: bool, seed: int, *,
-                       region: ReferenceRegion = DEFAULT_REGION, map_size: int = 51,
-                       tol_deg: float = 15.0) -> dict:
+                       region: ReferenceRegion = DEFAULT_REGION, compass: CompassFn | None = None,
+                       phi_of: PhiFn | None = None, map_size: int = 51, tol_deg: float = 15.0) -> dict:
     """Invariance of phi over the 12 headings at each of ``places`` ((P, 2) world x, y metres).
 
     ``render`` is the data-set render callable (kind "local_map"); ``noise`` asks it for SLAM
-    noise; ``seed`` seeds the sub-bin offsets and the noise. Workspace-agnostic result:
+    noise; ``seed`` seeds the sub-bin offsets and the noise. The frame is ``phi_of`` where given,
+    else ``region`` (with ``compass`` for a learned criterion). Workspace-agnostic result:
     ``{places, noise, agree_rate, mean_abs_phi_error_deg, within_tol_rate}``.
     """
     places = np.asarray(places, dtype=np.float64).reshape(-1, 2)
@@ -69,7 +81,7 @@ def measure_invariance(render: RenderFn, places: np.ndarray, noise: bool, seed: 
     psi = (np.arange(N_HEADINGS)[None, :] * 30.0 + rng.uniform(-15.0, 15.0, (p, N_HEADINGS))) % 360.0
     poses = np.concatenate([np.repeat(places, N_HEADINGS, axis=0), psi.reshape(-1, 1)], axis=1)
     maps = render_batched(render, poses, "local_map", map_size, noise, seed, desc="invariance")
-    phi = find_phi(maps, region).reshape(p, N_HEADINGS)
+    phi = _phi(maps, region, compass, phi_of).reshape(p, N_HEADINGS)
     return {"places": p, "noise": bool(noise), **agreement(psi, phi, tol_deg)}
 
 
@@ -150,14 +162,15 @@ def spatial_stability(poses: np.ndarray, pairs, phi: np.ndarray, tol_deg: float 
 
 
 def measure_spatial_stability(render: RenderFn, fits: FitsFn, places: np.ndarray, noise: bool, seed: int, *,
-                              region: ReferenceRegion = DEFAULT_REGION, map_size: int = 51,
+                              region: ReferenceRegion = DEFAULT_REGION, compass: CompassFn | None = None,
+                              phi_of: PhiFn | None = None, map_size: int = 51,
                               tol_deg: float = 15.0, moves=MOVES_M, same_heading: bool = False) -> dict:
     """Stability of the canonical axis under small moves (module docstring), at ``places``
     ((P, 2) world x, y metres, where the robot fits).
 
-    ``render`` and ``noise`` as in :func:`measure_invariance`; ``fits`` says where the robot
+    ``render``, ``noise`` and the frame as in :func:`measure_invariance`; ``fits`` says where the robot
     fits. Result: ``{move_0_25_within_15, move_0_25_median_deg, move_0_25_pairs, move_0_5_...}``.
     """
     poses, pairs = stability_poses(fits, places, seed, moves=moves, same_heading=same_heading)
     maps = render_batched(render, poses, "local_map", map_size, noise, seed + 1, desc="stability")
-    return spatial_stability(poses, pairs, find_phi(maps, region), tol_deg)
+    return spatial_stability(poses, pairs, _phi(maps, region, compass, phi_of), tol_deg)

@@ -12,7 +12,9 @@ import time
 import numpy as np
 
 from protocol import keys
-from protocol.common import NDArray
+from protocol.common import Image, NDArray
+from protocol.embedding import LmdEmbedRequest
+from protocol.limits import MAX_LMD_EMBED_PIXELS
 from protocol.sim import InfoReply, InfoRequest, ObserveSpec, RenderRequest
 from services.core import motion
 from services.core.grid import from_info
@@ -76,10 +78,33 @@ def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd
             "train_seconds": time.monotonic() - t0}
 
 
+def served_phi(session, workspace: str, prefix: str | None = None, seen: set[str] | None = None, models: set | None = None):
+    """A ``PhiFn`` (invariance.py) backed by ``embed/{ws}/lmd``: the frame of the LMD classifier
+    the embedding service serves, whatever its criterion; the run names that answered go into
+    ``models``."""
+    seen = seen if seen is not None else set()
+
+    def phi_of(maps: np.ndarray) -> np.ndarray:
+        per = max(1, MAX_LMD_EMBED_PIXELS // (maps.shape[1] * maps.shape[2]))
+        out = []
+        for lo in range(0, len(maps), per):
+            req = LmdEmbedRequest(maps=Image(format="raw", array=NDArray.of(np.ascontiguousarray(maps[lo:lo + per]))))
+            reply = retrying(lambda: ask(session, keys.EMBED_LMD, req, timeout=120.0, prefix=prefix, workspace=workspace),
+                             service_label("embedding", workspace), seen=seen)
+            if models is not None:
+                models.add(reply.model)
+            out.append(np.asarray(reply.phi_deg, dtype=np.float64))
+        return np.concatenate(out) if out else np.zeros(0)
+
+    return phi_of
+
+
 def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0, prefix: str | None = None) -> dict:
-    """Agreement of the recovered canonical orientation over 12 headings at random places, and
-    its spatial stability (``move_0_25_within_15``, ``move_0_25_median_deg``,
-    ``move_0_5_within_15``, ...: the canonical axis after 0.25 m / 0.5 m moves)."""
+    """Agreement of the served LMD's canonical orientation (``embed/{ws}/lmd``) over 12 headings
+    at random places, and its spatial stability (``move_0_25_within_15``,
+    ``move_0_25_median_deg``, ``move_0_5_within_15``, ...: the canonical axis after 0.25 m /
+    0.5 m moves); ``baseline``: the same fields for the paper's entropy criterion on the same
+    maps (computed here), ``model``: the run name of the classifier that answered."""
     seen: set[str] = set()
     info = workspace_facts(session, workspace, prefix, seen)
     ws = from_info(info)
@@ -93,7 +118,12 @@ def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0,
             break
     pts = np.array(pts[:places])
     render = mesh_render(session, workspace, prefix, seen)
-    result = measure_invariance(render, pts, noise, seed)
-    # and how still the canonical axis holds under 0.25 m / 0.5 m moves (invariance.py)
-    stability = measure_spatial_stability(render, lambda x, y: motion.disk_fits(ws, x, y), pts, noise, seed)
-    return {"workspace": workspace, **result, **stability}
+    fits = lambda x, y: motion.disk_fits(ws, x, y)  # noqa: E731
+    models: set = set()
+    phi_of = served_phi(session, workspace, prefix, seen, models)
+    # the same seeds render the same maps for both frames (the renderer is deterministic)
+    served = {**measure_invariance(render, pts, noise, seed, phi_of=phi_of),
+              **measure_spatial_stability(render, fits, pts, noise, seed, phi_of=phi_of)}
+    baseline = {**measure_invariance(render, pts, noise, seed), **measure_spatial_stability(render, fits, pts, noise, seed)}
+    return {"workspace": workspace, **served, "model": ", ".join(sorted(str(m) for m in models)),
+            "baseline": {"criterion": "entropy", **baseline}}

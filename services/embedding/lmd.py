@@ -79,16 +79,22 @@ than ``"entropy"`` splits phi into
     changes only with what enters or leaves the view), so it is nearly constant over a room,
     unlike any direction seen from the robot;
 
+  - ``"walls_compass"``: a small CNN trained per workspace scores the four candidates
+    (:mod:`services.embedding.compass`); it is a model, so :func:`find_phi` takes it as the
+    ``compass`` argument (the LMD artefact carries it);
+
 and falls back to the entropy criterion where a map has no edges (``a0`` undefined) and, for
 ``"walls_dipole"``, to ``"walls_entropy"`` where the dipole vanishes (a single colour). phi
 is then a real number (not a multiple of ``step_deg``). Cost about 0.2 ms a map more than the
-entropy (``"walls_entropy"`` computes the entropy profile too, ``"walls_dipole"`` does not).
+entropy (``"walls_entropy"`` computes the entropy profile too, ``"walls_dipole"`` does not);
+``"walls_compass"`` 5-8 ms a map (twelve CNN passes).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -124,7 +130,8 @@ class ReferenceRegion:
     (scaled by (S/51)^2): a Dirichlet-smoothed entropy estimate; 0 = the plain histogram."""
     criterion: str = "entropy"
     """how phi is chosen: "entropy" (the paper's arg-min of the hue entropy over all angles),
-    "walls_entropy" or "walls_dipole" (phi on the wall axes, a0 + 90 k; module docstring)."""
+    "walls_entropy", "walls_dipole" or "walls_compass" (phi on the wall axes, a0 + 90 k;
+    module docstring)."""
 
     def to_dict(self) -> dict:
         d = {"sector_deg": self.sector_deg, "r_min": self.r_min, "r_max": self.r_max, "window": self.window,
@@ -139,7 +146,13 @@ class ReferenceRegion:
 
 
 _STR_FIELDS = ("window", "criterion")
-CRITERIA = ("entropy", "walls_entropy", "walls_dipole")
+CRITERIA = ("entropy", "walls_entropy", "walls_dipole", "walls_compass")
+LEARNED_CRITERIA = ("walls_compass",)
+"""criteria that need a trained model (``find_phi``'s ``compass``)"""
+
+CompassFn = Callable[[np.ndarray], np.ndarray]
+"""``compass(maps uint8 (N, S, S, 3)) -> phi (N,)`` degrees, robot frame: a trained frame
+chooser (:func:`services.embedding.compass.phi_fn`)."""
 
 
 DEFAULT_REGION = ReferenceRegion()
@@ -280,14 +293,29 @@ def _pick(H: np.ndarray, K: np.ndarray, tol: float) -> np.ndarray:
     return out
 
 
-def find_phi(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> np.ndarray:
-    """phi (N,) degrees in [0, 360): the canonical frame of each map (module docstring)."""
+def find_phi(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION,
+             compass: CompassFn | None = None) -> np.ndarray:
+    """phi (N,) degrees in [0, 360): the canonical frame of each map (module docstring).
+
+    ``compass`` is the trained model of a learned criterion (``"walls_compass"``), required by it
+    and refused by the others (a model handed to a rule it does not belong to is a bug)."""
     if region.criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {CRITERIA}, got {region.criterion!r}")
     maps = _check_maps(maps)
+    if (region.criterion in LEARNED_CRITERIA) != (compass is not None):
+        raise ValueError(f"criterion {region.criterion!r} " + ("needs a trained compass (services/embedding/compass.py)"
+                                                               if compass is None else "takes no compass"))
     if region.criterion == "entropy":
         return _phi_entropy(maps, region)
     a0, strength = wall_axis(maps)
+    if compass is not None:
+        phi = np.asarray(compass(maps), dtype=np.float64)
+        if phi.shape != (len(maps),):
+            raise ValueError(f"the compass returned phi of shape {phi.shape}, expected ({len(maps)},)")
+        none = strength <= 1e-9
+        if none.any():  # no edge: no wall axis to choose on, the entropy criterion (as the other rules)
+            phi[none] = _phi_entropy(maps[none], region)
+        return phi % 360.0
     cand = (a0[:, None] + 90.0 * np.arange(4)[None, :]) % 360.0  # (N, 4)
     n = len(maps)
     if region.criterion == "walls_dipole":
@@ -415,9 +443,11 @@ def rotate_frame(maps: np.ndarray, phi_deg) -> np.ndarray:
     return out.reshape(n, s, s, 3)
 
 
-def canonicalise(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION) -> tuple[np.ndarray, np.ndarray]:
-    """``(phi_deg (N,), canonical maps uint8 (N, S, S, 3))`` for RGB local maps (N, S, S, 3)."""
-    phi = find_phi(maps, region)
+def canonicalise(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION,
+                 compass: CompassFn | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(phi_deg (N,), canonical maps uint8 (N, S, S, 3))`` for RGB local maps (N, S, S, 3)
+    (``compass``: see :func:`find_phi`)."""
+    phi = find_phi(maps, region, compass)
     return phi, rotate_frame(maps, phi)
 
 

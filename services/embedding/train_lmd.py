@@ -18,21 +18,22 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
 
-from services.embedding import nets
+from services.embedding import compass, nets
 from services.embedding.artefacts import artefact_path, save_artefact
 from services.embedding.dataset import (
     PlaceData,
     RenderFn,
     build_lmd_dataset,
+    build_raw_local_maps,
     epoch_seed,
     held_out_seed,
 )
-from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion
+from services.embedding.lmd import DEFAULT_REGION, LEARNED_CRITERIA, ReferenceRegion
 from services.embedding.places import (
     LONG_SIDE_CELLS,
     SHORT_SIDE_CELLS,
@@ -87,9 +88,17 @@ class Config:
     """spacing of the candidate canonical rotations, degrees"""
     smooth_deg: float = DEFAULT_REGION.smooth_deg
     """half-width of the smoothing of the entropy over angle, degrees"""
-    criterion: str = DEFAULT_REGION.criterion
-    """how the canonical frame is chosen: "entropy" (the paper's), "walls_entropy" or
-    "walls_dipole" (on the wall axes; services/embedding/lmd.py, benchmarks/measure_frames.py)"""
+    criterion: Literal["entropy", "walls_entropy", "walls_dipole", "walls_compass"] = "entropy"
+    """how the canonical frame is chosen: "entropy" (the paper's), "walls_entropy",
+    "walls_dipole" or "walls_compass" (on the wall axes; services/embedding/lmd.py,
+    benchmarks/measure_frames.py). "walls_compass" first trains the compass (below) on raw local
+    maps, canonicalises the classifier's maps with it and stores it in the artefact"""
+    compass_maps: int = 30_000
+    """walls_compass: local maps at random poses (uniform per cell, headings uniform; a seed of
+    their own) that train the compass (measure_frames.py: 30,000 gave held-out quadrant
+    accuracy 98.8-99.3 %)"""
+    compass_epochs: int = 10
+    """walls_compass: passes of the compass over its maps"""
     grid_long: int = LONG_SIDE_CELLS
     """place cells along the longer side of the free-space box (the LMD classes): 10 x 5 is the
     paper's layout, shared with the FPV classes; 20 x 10 gives 200 cells of a quarter of the
@@ -120,7 +129,8 @@ class Config:
         "seed": (0, 2**63 - 1), "epochs": (1, 10_000), "batch_size": (1, 4096), "lr": (1e-8, 1), "weight_decay": (0, 1),
         "map_size": (11, 255), "per_class": (1, 10_000), "width": (1, 1024), "val_per_class": (1, 10_000),
         "sector_deg": (1, 360), "r_min": (0, 1), "r_max": (0, 1), "step_deg": (0.1, 90), "smooth_deg": (0, 180),
-        "grid_long": (1, 100), "grid_short": (1, 100), "frame_bins": (1, 36), "rre_k": (1, 4096), "threads": (1, 256)}
+        "grid_long": (1, 100), "grid_short": (1, 100), "frame_bins": (1, 36), "rre_k": (1, 4096), "threads": (1, 256),
+        "compass_maps": (10, 1_000_000), "compass_epochs": (1, 1000)}
     """the range of each number on the command line (services/core/configs.py)"""
 
     @property
@@ -156,6 +166,23 @@ def with_frame_bins(d: PlaceData, bins: int) -> PlaceData:
     return d._replace(labels=d.labels * bins + frame_bin(d.poses[:, 2], d.phi, bins))
 
 
+def compass_seed(seed: int) -> int:
+    """The seed of the compass's training poses (disjoint from the classifier's draws)."""
+    return int(np.random.SeedSequence([seed, 0xC0A55]).generate_state(1)[0])
+
+
+def train_frame_compass(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn):
+    """The learned frame of criterion "walls_compass": ``(model, metrics)`` (compass.py)."""
+    per_cell = max(1, -(-config.compass_maps // max(1, grid.n_cells)))
+    raw = build_raw_local_maps(render, grid, fits, per_cell, compass_seed(config.seed), config.map_size,
+                               workspace=config.workspace, noise=config.noise)
+    log.info("compass: %d maps", len(raw.labels))
+    model, metrics = compass.train_compass(
+        raw.images, raw.poses[:, 2], compass.Config(epochs=config.compass_epochs, seed=config.seed, threads=config.threads),
+        progress=lambda e, acc: log.info("compass epoch %d/%d: held-out quadrant accuracy %.3f", e + 1, config.compass_epochs, acc))
+    return model, {**metrics, "maps": int(len(raw.labels)), "fingerprint": compass.fingerprint(model)}
+
+
 def run_name(config: Config) -> str:
     return f"{config.workspace}__lmd_{config.backbone}__{config.seed}__{int(time.time())}"
 
@@ -174,7 +201,11 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     fine = lmd_grid(config, grid)
     tag = config.tag if fine is grid else f"{config.tag}_g{fine.n_cols}x{fine.n_rows}".lstrip("_")  # own data cache
     grid = fine
-    common = dict(workspace=config.workspace, data_dir=config.data_dir, tag=tag, region=region)
+    frame, frame_metrics = (train_frame_compass(config, render, grid, fits) if region.criterion in LEARNED_CRITERIA
+                            else (None, {}))
+    chooser = compass.phi_fn(frame) if frame is not None else None
+    common = dict(workspace=config.workspace, data_dir=config.data_dir, tag=tag, region=region, compass=chooser,
+                  compass_key=frame_metrics.get("fingerprint", ""))
     train_set = build_lmd_dataset(render, grid, fits, config.per_class, config.seed, config.map_size,
                                   noise=config.noise, **common)
 
@@ -187,7 +218,8 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
         if ep == 0 or not config.fresh_epochs:
             return train_set.images, train_set.labels
         d = binned(build_lmd_dataset(render, grid, fits, config.per_class, epoch_seed(config.seed, ep), config.map_size,
-                                     noise=config.noise, workspace=config.workspace, region=region, data_dir=None))
+                                     noise=config.noise, workspace=config.workspace, region=region, compass=chooser,
+                                     data_dir=None))
         return d.images, d.labels
 
     val_set = binned(build_lmd_dataset(render, grid, fits, config.val_per_class, held_out_seed(config.seed),
@@ -215,12 +247,17 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
         "data_seconds": t_data,
         "train_seconds": time.perf_counter() - t_start,
     }
+    if frame is not None:
+        metrics["compass_val_accuracy"] = frame_metrics["val_accuracy"]
+        metrics["compass_seconds"] = frame_metrics["train_seconds"]
     path = save_artefact(artefact_path(config.models_dir, config.workspace, "lmd"), model, {
         "kind": "lmd", "workspace": config.workspace, "backbone": config.backbone, "net_kwargs": net_kwargs,
         "n_classes": n_classes, "frame_bins": config.frame_bins, "input_size": config.map_size,
         "place_grid": grid.to_dict(),
         "rre_k": config.rre_k, "lmd_region": region.to_dict(), "seed": config.seed, "run_name": name,
-        "metrics": metrics, "history": history, "config": dataclasses.asdict(config)})
+        "metrics": metrics, "history": history, "config": dataclasses.asdict(config),
+        **({"compass": frame_metrics} if frame is not None else {})},
+        extra={"compass_state_dict": frame.state_dict()} if frame is not None else None)
     metrics["artefact"] = str(path)
     log.info("held out: lmd_top1=%.4f train_seconds=%.1f -> %s", metrics["lmd_top1"], metrics["train_seconds"], path)
     return metrics

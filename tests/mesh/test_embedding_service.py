@@ -96,3 +96,21 @@ def test_a_corrupt_model_file_is_not_ready_and_the_service_keeps_serving(mesh, m
     with pytest.raises(RemoteError) as again:  # still answering
         call(session, key, LmdEmbedRequest(maps=_images("lmd")), LmdEmbedReply)
     assert again.value.code == ErrorCode.not_ready
+
+
+def test_invariance_measures_the_served_frame_beside_the_papers_entropy(mesh, mesh_cfg):
+    from services.embedding import artefacts, lmd
+
+    session, data_dir = mesh
+    fpv = train_fpv.Config(workspace=WS, data_dir=str(data_dir), **TINY)
+    learned = train_lmd.Config(workspace=WS, data_dir=str(data_dir), criterion="walls_compass", compass_maps=100,
+                               compass_epochs=1, **TINY)
+    jobs.train_embedding(session, fpv, learned, mesh_cfg.prefix, only="lmd")
+    art = artefacts.load_artefact(data_dir / "models" / WS / "lmd.pt", WS, "lmd")
+    maps = _images("lmd", 5).array.to_numpy()
+    served = jobs.served_phi(session, WS, mesh_cfg.prefix)(maps)
+    np.testing.assert_allclose(served, lmd.find_phi(maps, art.region, art.model.lmd_compass))
+    r = jobs.invariance(session, WS, 6, False, 0, mesh_cfg.prefix)
+    assert r["model"] == art.meta["run_name"] and r["baseline"]["criterion"] == "entropy"
+    fields = {"places", "agree_rate", "within_tol_rate", "move_0_25_within_15", "move_0_5_median_deg"}
+    assert fields <= set(r) and fields <= set(r["baseline"]) and r["places"] == 6

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.embedding import artefacts, nets, train_fpv, train_lmd
+from services.embedding import artefacts, compass, lmd, nets, train_fpv, train_lmd
 from services.embedding.artefacts import (
     ArtefactError,
     embed_fpv,
@@ -151,6 +151,43 @@ def test_lmd_trainer_end_to_end(tmp_path):
     assert phi.shape == (2,) and rre.shape == (2, classes) and top1.shape == (2,)
     np.testing.assert_allclose(rre.sum(axis=1), 1.0, rtol=1e-5)
     assert [a.shape for a in embed_lmd(art.model, np.zeros((0, 51, 51, 3), np.uint8), 5)] == [(0,), (0, classes), (0,)]
+
+
+def test_a_learned_frame_is_trained_first_stored_in_the_artefact_and_served_from_it(tmp_path):
+    cfg = train_lmd.Config(workspace="toy", epochs=1, per_class=2, val_per_class=1, data_dir=str(tmp_path),
+                           criterion="walls_compass", compass_maps=200, compass_epochs=1)
+    m = train_lmd.train(cfg, FakeRender(), GRID, FITS)
+    assert 0.0 <= m["compass_val_accuracy"] <= 1.0
+    art = load_artefact(m["artefact"], "toy", "lmd")
+    assert art.region.criterion == "walls_compass" and art.meta["compass"]["maps"] == 200
+    maps = FakeRender()(np.array([[2.0, 2.0, 10.0], [7.0, 3.0, 200.0], [4.0, 1.5, 300.0]]), "local_map", size=51)
+    phi, _, _ = embed_lmd(art.model, maps, 5)
+    np.testing.assert_allclose(phi, lmd.find_phi(maps, art.region, art.model.lmd_compass))
+    a0, strength = lmd.wall_axis(maps)
+    seen = strength > 0  # a map of one flat room has no wall axis (the entropy decides there)
+    assert seen.sum() >= 2 and np.allclose(np.abs((phi - a0 + 45.0) % 90.0 - 45.0)[seen], 0.0, atol=1e-6)
+    # the classifier's maps were canonicalised by that compass, and cached under its fingerprint
+    assert any(f"_c{art.meta['compass']['fingerprint']}" in p for p in os.listdir(tmp_path))
+
+
+def test_an_artefact_of_a_learned_frame_without_its_compass_is_refused(tmp_path):
+    model = nets.build("small", 50, 51, "lmd", width=8)
+    meta = {"kind": "lmd", "workspace": "toy", "backbone": "small", "net_kwargs": {"width": 8}, "n_classes": 50,
+            "input_size": 51, "place_grid": GRID.to_dict(), "rre_k": 5,
+            "lmd_region": lmd.ReferenceRegion(criterion="walls_compass").to_dict()}
+    path = artefacts.save_artefact(tmp_path / "toy" / "lmd.pt", model, meta)
+    with pytest.raises(ArtefactError, match="carries no compass"):
+        load_artefact(path, "toy")
+    wrong = {k: v[..., :1] if v.ndim else v for k, v in compass.build_compass(51).state_dict().items()}
+    path = artefacts.save_artefact(tmp_path / "toy" / "lmd.pt", model, meta, extra={"compass_state_dict": wrong})
+    with pytest.raises(ArtefactError, match="compass that does not fit"):
+        load_artefact(path, "toy")
+
+
+def test_the_criterion_flag_offers_exactly_the_criteria_of_lmd():
+    import typing
+
+    assert typing.get_args(typing.get_type_hints(train_lmd.Config)["criterion"]) == lmd.CRITERIA
 
 
 def test_artefact_errors(tmp_path):
