@@ -92,11 +92,18 @@ class Config:
     """how the canonical frame is chosen: "entropy" (the paper's), "walls_entropy",
     "walls_dipole" or "walls_compass" (on the wall axes; services/embedding/lmd.py,
     benchmarks/measure_frames.py). "walls_compass" first trains the compass (below) on raw local
-    maps, canonicalises the classifier's maps with it and stores it in the artefact"""
+    maps, canonicalises the classifier's maps with it and stores it in the artefact. Measured served
+    (README, "The compass as the served LMD's frame"; the demo's teachers, three student seeds):
+    0.25 m moves within 15 degrees 97.0-100 % against 58-75 % for the entropy, places agreeing
+    over 12 headings 94.5-100 % against 99-100 %, students drawing 100 / 99.8 / 99.0 % against
+    100 / 99.8 / 96.8 % (apartment / office / house); on the held-out intel_lab, whose walls do
+    not run along two orthogonal directions, 86-87.5 % of moves and 76 % of places, students
+    92.2 % against 92.7 %: hence not the default"""
     compass_maps: int = 30_000
-    """walls_compass: local maps at random poses (uniform per cell, headings uniform; a seed of
-    their own) that train the compass (measure_frames.py: 30,000 gave held-out quadrant
-    accuracy 98.8-99.3 %)"""
+    """walls_compass: local maps that train the compass, compass_maps / cells of the LMD grid in
+    every cell with room for the robot (so fewer where cells are empty), at uniform positions and
+    headings of a seed of their own (measure_frames.py: 30,000 gave held-out quadrant accuracy
+    98.8-99.3 %)"""
     compass_epochs: int = 10
     """walls_compass: passes of the compass over its maps"""
     grid_long: int = LONG_SIDE_CELLS
