@@ -104,12 +104,14 @@ headings agree 95.0 -> 97.0%, single maps 99.3 -> 99.6%, 0.25 m moves 99.0 -> 99
 
 
 @torch.no_grad()
-def find_phi(model: nn.Module, maps: np.ndarray, turns_deg=TURNS_DEG, batch: int = 256) -> np.ndarray:
+def find_phi(model: nn.Module, maps: np.ndarray, turns_deg=TURNS_DEG, batch: int = 256,
+             a0: np.ndarray | None = None) -> np.ndarray:
     """phi (N,) degrees in [0, 360), robot frame: ``a0 + 90 k`` with k chosen by the compass, its
-    log-probabilities summed over the candidates turned by ``turns_deg`` (ties: the lowest k)."""
+    log-probabilities summed over the candidates turned by ``turns_deg`` (ties: the lowest k);
+    ``a0``: the maps' wall axes where the caller has them (:func:`lmd.wall_axis`)."""
     model.eval()
     maps = np.asarray(maps)
-    a0, _ = lmd.wall_axis(maps)
+    a0 = lmd.wall_axis(maps)[0] if a0 is None else np.asarray(a0, dtype=np.float64)
     total = np.zeros((len(maps), N_QUADRANTS))
     for d in turns_deg:
         cands = _frames(maps, a0 + d)
@@ -120,7 +122,7 @@ def find_phi(model: nn.Module, maps: np.ndarray, turns_deg=TURNS_DEG, batch: int
 
 def phi_fn(model: nn.Module) -> lmd.CompassFn:
     """The compass as :func:`lmd.find_phi` takes it (criterion ``"walls_compass"``)."""
-    return lambda maps: find_phi(model, maps)
+    return lambda maps, a0: find_phi(model, maps, a0=a0)
 
 
 def fingerprint(model: nn.Module) -> str:

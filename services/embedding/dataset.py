@@ -160,11 +160,10 @@ def build_lmd_dataset(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class
     if data_dir is not None and (hit := _load_cached(path, grid)) is not None:
         log.info("loaded %s (%d maps)", path, len(hit.labels))
         return hit
-    rng = np.random.default_rng(seed)
-    s = sample_poses_per_class(fits, grid, per_class, rng, classes="lmd")
-    raw = render_batched(render, s.poses, "local_map", map_size, noise, seed, batch, desc=f"local maps {workspace}")
-    phi, canon = canonicalise(raw, region, compass)
-    d = PlaceData(canon, s.labels, s.poses, phi, s.empty)
+    raw = build_raw_local_maps(render, grid, fits, per_class, seed, map_size, workspace=workspace, noise=noise,
+                               batch=batch, desc=f"local maps {workspace}")
+    phi, canon = canonicalise(raw.images, region, compass)
+    d = raw._replace(images=canon, phi=phi)
     if data_dir is not None:
         _save(path, grid, d)
     return d
@@ -172,13 +171,14 @@ def build_lmd_dataset(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class
 
 def build_raw_local_maps(render: RenderFn, grid: PlaceGrid, fits: FitsFn, per_class: int, seed: int,
                          map_size: int = 51, *, workspace: str, noise: bool = False,
-                         batch: int = RENDER_BATCH) -> PlaceData:
+                         batch: int = RENDER_BATCH, desc: str = "") -> PlaceData:
     """Egocentric local maps as rendered (not canonicalised, ``phi`` zeros), ``per_class`` poses per
-    cell, headings uniform: the training maps of a learned frame (services/embedding/compass.py).
-    Not cached (30,000 maps are 230 MB; the artefact that they train is kept instead)."""
+    cell, headings uniform: what :func:`build_lmd_dataset` canonicalises, and the training maps of a
+    learned frame (services/embedding/compass.py). Not cached (30,000 maps are 230 MB; the
+    artefact that they train is kept instead)."""
     rng = np.random.default_rng(seed)
     s = sample_poses_per_class(fits, grid, per_class, rng, classes="lmd")
-    raw = render_batched(render, s.poses, "local_map", map_size, noise, seed, batch, desc=f"compass maps {workspace}")
+    raw = render_batched(render, s.poses, "local_map", map_size, noise, seed, batch, desc=desc or f"raw local maps {workspace}")
     return PlaceData(raw, s.labels, s.poses, np.zeros(len(s.labels)), s.empty)
 
 

@@ -28,17 +28,17 @@ from typing import Callable
 import numpy as np
 
 from services.embedding.dataset import RenderFn, render_batched
-from services.embedding.lmd import DEFAULT_REGION, CompassFn, ReferenceRegion, find_phi
+from services.embedding.lmd import DEFAULT_REGION, ReferenceRegion, find_phi
 
 N_HEADINGS = 12
 
 PhiFn = Callable[[np.ndarray], np.ndarray]
 """``phi_of(maps uint8 (N, S, S, 3)) -> phi (N,)`` degrees, robot frame: any frame to measure
-(the served LMD's through ``embed/{ws}/lmd``, say); default ``find_phi(maps, region, compass)``."""
+(the served LMD's through ``embed/{ws}/lmd``, say; :func:`measure_frames`)."""
 
 
-def _phi(maps: np.ndarray, region: ReferenceRegion, compass: CompassFn | None, phi_of: PhiFn | None) -> np.ndarray:
-    phi = np.asarray(phi_of(maps) if phi_of is not None else find_phi(maps, region, compass), dtype=np.float64)
+def _phi(maps: np.ndarray, phi_of: PhiFn) -> np.ndarray:
+    phi = np.asarray(phi_of(maps), dtype=np.float64)
     if phi.shape != (len(maps),):
         raise ValueError(f"phi of shape {phi.shape} for {len(maps)} maps")
     return phi
@@ -65,24 +65,29 @@ def agreement(psi: np.ndarray, phi: np.ndarray, tol_deg: float = 15.0) -> dict:
             "within_tol_rate": float(np.mean(err <= tol_deg))}
 
 
-def measure_invariance(render: RenderFn, places: np.ndarray, noise: bool, seed: int, *,
-                       region: ReferenceRegion = DEFAULT_REGION, compass: CompassFn | None = None,
-                       phi_of: PhiFn | None = None, map_size: int = 51, tol_deg: float = 15.0) -> dict:
-    """Invariance of phi over the 12 headings at each of ``places`` ((P, 2) world x, y metres).
-
-    ``render`` is the data-set render callable (kind "local_map"); ``noise`` asks it for SLAM
-    noise; ``seed`` seeds the sub-bin offsets and the noise. The frame is ``phi_of`` where given,
-    else ``region`` (with ``compass`` for a learned criterion). Workspace-agnostic result:
-    ``{places, noise, agree_rate, mean_abs_phi_error_deg, within_tol_rate}``.
-    """
+def invariance_poses(places: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The poses :func:`measure_invariance` renders: ``(psi (P, 12) degrees, poses (P * 12, 3))``,
+    the 12 headings ``30 k + u_k`` at each of ``places`` ((P, 2) world x, y metres)."""
     places = np.asarray(places, dtype=np.float64).reshape(-1, 2)
     p = len(places)
     rng = np.random.default_rng(seed)
     psi = (np.arange(N_HEADINGS)[None, :] * 30.0 + rng.uniform(-15.0, 15.0, (p, N_HEADINGS))) % 360.0
-    poses = np.concatenate([np.repeat(places, N_HEADINGS, axis=0), psi.reshape(-1, 1)], axis=1)
+    return psi, np.concatenate([np.repeat(places, N_HEADINGS, axis=0), psi.reshape(-1, 1)], axis=1)
+
+
+def measure_invariance(render: RenderFn, places: np.ndarray, noise: bool, seed: int, *,
+                       region: ReferenceRegion = DEFAULT_REGION, map_size: int = 51,
+                       tol_deg: float = 15.0) -> dict:
+    """Invariance of phi over the 12 headings at each of ``places`` ((P, 2) world x, y metres).
+
+    ``render`` is the data-set render callable (kind "local_map"); ``noise`` asks it for SLAM
+    noise; ``seed`` seeds the sub-bin offsets and the noise. Workspace-agnostic result:
+    ``{places, noise, agree_rate, mean_abs_phi_error_deg, within_tol_rate}``.
+    """
+    psi, poses = invariance_poses(places, seed)
     maps = render_batched(render, poses, "local_map", map_size, noise, seed, desc="invariance")
-    phi = _phi(maps, region, compass, phi_of).reshape(p, N_HEADINGS)
-    return {"places": p, "noise": bool(noise), **agreement(psi, phi, tol_deg)}
+    phi = find_phi(maps, region).reshape(psi.shape)
+    return {"places": len(psi), "noise": bool(noise), **agreement(psi, phi, tol_deg)}
 
 
 FitsFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -162,15 +167,31 @@ def spatial_stability(poses: np.ndarray, pairs, phi: np.ndarray, tol_deg: float 
 
 
 def measure_spatial_stability(render: RenderFn, fits: FitsFn, places: np.ndarray, noise: bool, seed: int, *,
-                              region: ReferenceRegion = DEFAULT_REGION, compass: CompassFn | None = None,
-                              phi_of: PhiFn | None = None, map_size: int = 51,
+                              region: ReferenceRegion = DEFAULT_REGION, map_size: int = 51,
                               tol_deg: float = 15.0, moves=MOVES_M, same_heading: bool = False) -> dict:
     """Stability of the canonical axis under small moves (module docstring), at ``places``
     ((P, 2) world x, y metres, where the robot fits).
 
-    ``render``, ``noise`` and the frame as in :func:`measure_invariance`; ``fits`` says where the robot
+    ``render`` and ``noise`` as in :func:`measure_invariance`; ``fits`` says where the robot
     fits. Result: ``{move_0_25_within_15, move_0_25_median_deg, move_0_25_pairs, move_0_5_...}``.
     """
     poses, pairs = stability_poses(fits, places, seed, moves=moves, same_heading=same_heading)
     maps = render_batched(render, poses, "local_map", map_size, noise, seed + 1, desc="stability")
-    return spatial_stability(poses, pairs, _phi(maps, region, compass, phi_of), tol_deg)
+    return spatial_stability(poses, pairs, find_phi(maps, region), tol_deg)
+
+
+def measure_frames(render: RenderFn, fits: FitsFn, places: np.ndarray, noise: bool, seed: int,
+                   frames: dict[str, PhiFn], *, map_size: int = 51, tol_deg: float = 15.0) -> dict[str, dict]:
+    """:func:`measure_invariance` and :func:`measure_spatial_stability` (same poses, same maps,
+    same seeds) for each of ``frames`` (name -> ``phi_of``), rendering the maps once for all:
+    ``{name: {places, noise, agree_rate, ..., move_0_25_within_15, ...}}``."""
+    psi, rot_poses = invariance_poses(places, seed)
+    rot_maps = render_batched(render, rot_poses, "local_map", map_size, noise, seed, desc="invariance")
+    poses, pairs = stability_poses(fits, places, seed)
+    maps = render_batched(render, poses, "local_map", map_size, noise, seed + 1, desc="stability")
+    out = {}
+    for name, phi_of in frames.items():
+        phi = _phi(rot_maps, phi_of).reshape(psi.shape)
+        out[name] = {"places": len(psi), "noise": bool(noise), **agreement(psi, phi, tol_deg),
+                     **spatial_stability(poses, pairs, _phi(maps, phi_of), tol_deg)}
+    return out

@@ -19,7 +19,8 @@ from protocol.sim import InfoReply, InfoRequest, ObserveSpec, RenderRequest
 from services.core import motion
 from services.core.grid import from_info
 from services.embedding import train_fpv, train_lmd
-from services.embedding.invariance import measure_invariance, measure_spatial_stability
+from services.embedding.invariance import measure_frames
+from services.embedding.lmd import find_phi
 from services.embedding.places import PlaceGrid
 from services.mesh.retry import retrying, service_label
 from services.mesh.runtime import ask
@@ -118,12 +119,8 @@ def invariance(session, workspace: str, places: int, noise: bool, seed: int = 0,
             break
     pts = np.array(pts[:places])
     render = mesh_render(session, workspace, prefix, seen)
-    fits = lambda x, y: motion.disk_fits(ws, x, y)  # noqa: E731
     models: set = set()
-    phi_of = served_phi(session, workspace, prefix, seen, models)
-    # the same seeds render the same maps for both frames (the renderer is deterministic)
-    served = {**measure_invariance(render, pts, noise, seed, phi_of=phi_of),
-              **measure_spatial_stability(render, fits, pts, noise, seed, phi_of=phi_of)}
-    baseline = {**measure_invariance(render, pts, noise, seed), **measure_spatial_stability(render, fits, pts, noise, seed)}
-    return {"workspace": workspace, **served, "model": ", ".join(sorted(str(m) for m in models)),
-            "baseline": {"criterion": "entropy", **baseline}}
+    frames = measure_frames(render, lambda x, y: motion.disk_fits(ws, x, y), pts, noise, seed,
+                            {"served": served_phi(session, workspace, prefix, seen, models), "entropy": find_phi})
+    return {"workspace": workspace, **frames["served"], "model": ", ".join(sorted(str(m) for m in models)),
+            "baseline": {"criterion": "entropy", **frames["entropy"]}}

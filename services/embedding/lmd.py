@@ -150,9 +150,10 @@ CRITERIA = ("entropy", "walls_entropy", "walls_dipole", "walls_compass")
 LEARNED_CRITERIA = ("walls_compass",)
 """criteria that need a trained model (``find_phi``'s ``compass``)"""
 
-CompassFn = Callable[[np.ndarray], np.ndarray]
-"""``compass(maps uint8 (N, S, S, 3)) -> phi (N,)`` degrees, robot frame: a trained frame
-chooser (:func:`services.embedding.compass.phi_fn`)."""
+CompassFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""``compass(maps uint8 (N, S, S, 3), a0 (N,)) -> phi (N,)`` degrees, robot frame: a trained
+frame chooser (:func:`services.embedding.compass.phi_fn`), handed the wall axis that
+:func:`find_phi` has already found."""
 
 
 DEFAULT_REGION = ReferenceRegion()
@@ -309,7 +310,7 @@ def find_phi(maps: np.ndarray, region: ReferenceRegion = DEFAULT_REGION,
         return _phi_entropy(maps, region)
     a0, strength = wall_axis(maps)
     if compass is not None:
-        phi = np.asarray(compass(maps), dtype=np.float64)
+        phi = np.asarray(compass(maps, a0), dtype=np.float64)
         if phi.shape != (len(maps),):
             raise ValueError(f"the compass returned phi of shape {phi.shape}, expected ({len(maps)},)")
         none = strength <= 1e-9

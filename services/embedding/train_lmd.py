@@ -182,7 +182,7 @@ def train_frame_compass(config: Config, render: RenderFn, grid: PlaceGrid, fits:
     """The learned frame of criterion "walls_compass": ``(model, metrics)`` (compass.py)."""
     per_cell = max(1, -(-config.compass_maps // max(1, grid.n_cells)))
     raw = build_raw_local_maps(render, grid, fits, per_cell, compass_seed(config.seed), config.map_size,
-                               workspace=config.workspace, noise=config.noise)
+                               workspace=config.workspace, noise=config.noise, desc=f"compass maps {config.workspace}")
     log.info("compass: %d maps", len(raw.labels))
     model, metrics = compass.train_compass(
         raw.images, raw.poses[:, 2], compass.Config(epochs=config.compass_epochs, seed=config.seed, threads=config.threads),

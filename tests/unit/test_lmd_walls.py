@@ -70,14 +70,14 @@ def test_a_learned_criterion_needs_its_model_and_the_others_refuse_one():
     with pytest.raises(ValueError, match="needs a trained compass"):
         lmd.find_phi(maps, lmd.ReferenceRegion(criterion="walls_compass"))
     with pytest.raises(ValueError, match="takes no compass"):
-        lmd.find_phi(maps, lmd.DEFAULT_REGION, compass=lambda m: np.zeros(len(m)))
+        lmd.find_phi(maps, lmd.DEFAULT_REGION, compass=lambda m, a0: np.zeros(len(m)))
 
 
 def test_the_learned_criterion_takes_the_compass_phi_and_the_entropy_where_no_wall_is_seen():
     poses = _poses(6, 4)
     maps = np.concatenate([_maps(poses), np.full((1, S, S, 3), 120, np.uint8)])  # the last: one flat colour, no edge
     region = lmd.ReferenceRegion(criterion="walls_compass")
-    phi = lmd.find_phi(maps, region, compass=lambda m: np.full(len(m), 12.5))
+    phi = lmd.find_phi(maps, region, compass=lambda m, a0: np.full(len(m), 12.5))
     edges = lmd.wall_axis(maps)[1] > 0
     assert edges[:-1].sum() >= 3 and not edges[-1]
     assert np.allclose(phi[edges], 12.5)
