@@ -78,6 +78,11 @@ def _number(kind: type, lo=None, hi=None):
     return parse
 
 
+def whole_number(lo: int, hi: int):
+    """An argparse type: a whole number in [lo, hi], refused in one sentence otherwise."""
+    return _number(int, lo, hi)
+
+
 def _span(lo, hi) -> str:
     return f"{'' if lo is None else f'{lo:g}'}..{'' if hi is None else f'{hi:g}'}"
 

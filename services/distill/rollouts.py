@@ -8,8 +8,8 @@ in-process objects. It imports neither the teacher nor the student.
 Episodes
 --------
 Rounds of ``parallel`` episodes from the simulator's seeded random starts (round r resets with
-seed ``seed * 1_000_003 + r`` and tag ``kd``), at most ``step_limit`` steps. At every state the
-teacher's ranks give the target and its greedy action; with probability ``epsilon`` a uniform
+``services/core/seeds.training_reset_seed(seed, r)``, never a test seed, and tag ``kd``), at most
+``step_limit`` steps. At every state the teacher's ranks give the target and its greedy action; with probability ``epsilon`` a uniform
 safe action is taken instead, so that the data also covers states just off the teacher's path.
 
 Behaviour ``student:NAME`` (DAgger, Ross et al. 2011) drives the episodes by a served student's
@@ -38,6 +38,7 @@ from typing import ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
+from services.core.seeds import training_reset_seed
 from services.distill.frames import to_canonical
 from services.distill.store import KdStore, StoreError, store_path
 
@@ -141,7 +142,7 @@ def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int]
     spent = spent if spent is not None else [0]
     student = behaviour_student(config.behaviour)
     rng = np.random.default_rng([config.seed, round_index, 7])
-    b = env.reset(config.parallel, config.seed * 1_000_003 + round_index, config.step_limit)
+    b = env.reset(config.parallel, training_reset_seed(config.seed, round_index), config.step_limit)
     out: list[tuple] = []
     ids = np.array(b.ids)
     live = np.flatnonzero(~b.done)
@@ -208,6 +209,7 @@ def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] |
                              f"{model} answers now: its descriptors would not mix; move the file aside to collect anew")
         if model:
             store.meta["lmd_model"] = model
+        store.meta.setdefault("seed", config.seed)  # the demo retrains a data set collected with another seed
         new = [s for s in samples if store.add(*s)]
         done += 1
         by = dict(store.meta.get("rounds_by_behaviour", {}))

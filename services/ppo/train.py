@@ -50,12 +50,13 @@ from typing import Literal
 import numpy as np
 
 from protocol import keys
+from services.core import seeds
 from services.core.atomic import write_atomic
 from services.ppo.policy import FORMAT, meta_path, model_path
 
 log = logging.getLogger("lmdpgn.ppo.train")
 
-TRAIN_SEED = 2**40
+TRAIN_SEED = seeds.TRAINING
 """training episodes use simulator seeds from here on: far from the evaluation's seeds (0, 1, ...)"""
 
 

@@ -8,8 +8,8 @@ tests back them by in-process objects, so that the algorithm is tested without a
 Episodes
 --------
 ``parallel`` episodes start together from the simulator's seeded random starts (round r resets
-with seed ``seed * 1_000_003 + r``), run for at most ``step_limit`` (4) steps, and are stepped
-in one call per step. The state is the 600-dim FPV reciprocal-rank embedding of the first-person
+with ``services/core/seeds.training_reset_seed(seed, r)``, never a test seed), run for at most
+``step_limit`` (4) steps, and are stepped in one call per step. The state is the 600-dim FPV reciprocal-rank embedding of the first-person
 image. Reaching the goal (0.25 m) is terminal; the step limit is a truncation (the last
 transition bootstraps from its next state).
 
@@ -51,6 +51,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.actions import NUM_ACTIONS
+from services.core.seeds import training_reset_seed
 from services.teacher.nnql import NNQL, NNQLConfig, NNQLError
 
 log = logging.getLogger("lmdpgn.teacher.train")
@@ -268,7 +269,7 @@ def train(config: Config, env: TeacherEnv, resume: bool = False, stop: threading
             n = min(config.parallel, total - done_episodes)
             eps = epsilon(config, done_episodes, total)
             t = time.monotonic()
-            b = env.reset(n, config.seed * 1_000_003 + round_index, config.step_limit, config.fpv_size)
+            b = env.reset(n, training_reset_seed(config.seed, round_index), config.step_limit, config.fpv_size)
             times["sim"] += time.monotonic() - t
             t = time.monotonic()
             states = np.array(env.embed(b.fpv), dtype=np.float32)  # rows are replaced in place below

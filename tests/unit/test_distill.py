@@ -23,6 +23,7 @@ import pytest
 
 from protocol.common import ErrorCode, ErrorReply
 from services.core import motion
+from services.core.seeds import training_reset_seed
 from services.distill import collect as mesh_collect
 from services.distill import rollouts
 from services.distill.frames import to_canonical, to_robot
@@ -415,7 +416,7 @@ def _expected_ids(config: Config) -> set[str]:
     """Every (episode, step) the toy world visits before each episode's end."""
     out = set()
     for r in range(-(-config.episodes // config.parallel)):
-        seed = config.seed * 1_000_003 + r
+        seed = training_reset_seed(config.seed, r)
         for k in range(config.parallel):
             out |= {f"kd-{seed}-{k}/{s}" for s in range(min(config.step_limit, ToyWorld.length(seed, k)))}
     return out
@@ -489,7 +490,7 @@ def test_a_collection_stopped_and_started_again_goes_on_from_its_stored_rounds(t
 
     second = ToyWorld()
     r2 = rollouts.collect(config, second, publish=lambda s: published.extend(f"{x[0]}/{x[1]}" for x in s))
-    base = config.seed * 1_000_003
+    base = training_reset_seed(config.seed, 0)
     assert second.resets == [base + 2, base + 3]  # rounds 0 and 1 are not rolled out again
     assert r2["finished"] and r2["episodes"] == 16
     st = KdStore.load(config.path, WS)
@@ -506,7 +507,7 @@ def test_a_sample_stream_interrupted_by_a_simulator_restart_resumes_without_dupl
     result = rollouts.collect(config, world, publish=lambda s: published.extend(f"{x[0]}/{x[1]}" for x in s),
                               on_lost=_no_wait(monkeypatch))
     assert world.lost == 1 and result["finished"]
-    base = config.seed * 1_000_003
+    base = training_reset_seed(config.seed, 0)
     assert world.resets == [base, base + 1, base + 1, base + 2]  # the cut round redone from its reset
     stored = KdStore.load(config.path, WS).ids()
     assert len(published) == len(set(published)), [i for i, c in Counter(published).items() if c > 1]
