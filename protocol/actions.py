@@ -1,4 +1,4 @@
-"""The 13 actions (DESIGN section 1), shared by every service and by foreign clients.
+"""The 13 actions (docs/design.md §1), shared by every service and by foreign clients.
 
 Index 0 is theta_o, a random turn among the collision-free headings, for fine adjustment in
 narrow places. Index k = 1..12 turns by (k-1)*30 degrees counter-clockwise, relative to the
@@ -46,7 +46,7 @@ def turn_degrees(action: int) -> float:
         raise ValueError(f"action must be in 0..12, got {action}")
     return float((action - 1) * TURN_STEP_DEG)
 
-# -- the action frame: robot <-> canonical (DESIGN section 7) ---------------------------------
+# -- the action frame: robot <-> canonical (docs/design.md §7) ---------------------------------
 # phi (degrees, counter-clockwise, robot frame) is the direction, seen from the robot, of the
 # canonical frame's forward axis: the local map descriptor's phi (embed/{ws}/lmd). A direction
 # theta in the robot frame is theta - phi in the canonical frame. Rounding phi to whole

@@ -72,11 +72,26 @@ class Value(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=False, strict=True)
 
 
+def _version_required(schema: dict[str, Any], cls: type) -> None:
+    # The Python default only spares a Python sender from writing it; on the wire the field is
+    # required, as decode() has it (issue 18): were a missing version read as the default, a
+    # message written for version 1 would be read as version 2 the day SCHEMA_VERSION moves on,
+    # which is what the field is there to prevent.
+    schema["required"] = ["schema_version", *(r for r in schema.get("required", []) if r != "schema_version")]
+    prop = schema["properties"]["schema_version"]
+    prop.pop("default", None)
+    prop["const"] = SCHEMA_VERSION
+
+
 class Message(Value):
-    """A top-level message: every request and reply. Carries the schema version."""
+    """A top-level message: every request and reply. Carries the schema version, always."""
+
+    model_config = ConfigDict(json_schema_extra=_version_required)
 
     schema_version: int = Field(
-        SCHEMA_VERSION, description="wire schema version; a service rejects any other"
+        SCHEMA_VERSION,
+        description=f"wire schema version, required: {SCHEMA_VERSION}; a message without it is refused as bad_request, "
+                    "one of another version as version_mismatch",
     )
 
 
@@ -115,12 +130,22 @@ class NDArray(Value):
 
 
 class Image(Value):
-    """An RGB image (uint8, rows from the top), as PNG bytes or as a raw array.
+    """An RGB image (uint8, rows from the top), as PNG bytes or as a raw array: exactly one of
+    ``array`` and ``png``, the one ``format`` names; the other absent or null.
 
     ``png``: the PNG file's bytes (OpenCV writes it; any PNG decoder reads it; channels RGB
     in the decoded picture). ``raw``: ``array`` holds uint8 (H, W, 3) RGB, or (N, H, W, 3)
     for a batch.
     """
+
+    # exactly one body, the one its format names: the model validator's rule, said in the schema;
+    # under allOf, so that a reader that takes a oneOf for a union of kinds still sees one object
+    model_config = ConfigDict(json_schema_extra={"allOf": [{"oneOf": [
+        {"properties": {"format": {"const": "raw"}, "array": {"type": "object"}, "png": {"type": "null"}},
+         "required": ["array"]},
+        {"properties": {"format": {"const": "png"}, "png": {"type": "string"}, "array": {"type": "null"}},
+         "required": ["png"]},
+    ]}]})
 
     format: Literal["raw", "png"]
     array: NDArray | None = Field(None, description="format raw: uint8 (H, W, 3) or (N, H, W, 3), RGB")
@@ -150,10 +175,21 @@ class Pose(Value):
 
 
 class ErrorCode(str, Enum):
+    """Why a service did not answer (docs/hardening.md, "Errors", lists the causes of each).
+
+    ``bad_request``: the request is malformed or over a limit; ``version_mismatch``: another
+    ``schema_version``; ``not_found``: an episode or workspace nobody has; ``not_ready``: a service
+    or trained file this one needs is not there (yet); ``bad_planner``: the evaluator's planner on
+    the mesh misbehaved (an answer that does not decode, other than one action in 0..12 per
+    episode, or none within the per-call deadline: ``limits.PLANNER_CALL_TIMEOUT_S``); the message
+    names the planner, its key and the step; ``internal``: a bug of the service.
+    """
+
     bad_request = "bad_request"
     version_mismatch = "version_mismatch"
     not_found = "not_found"
     not_ready = "not_ready"
+    bad_planner = "bad_planner"
     internal = "internal"
 
 

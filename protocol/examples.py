@@ -7,11 +7,14 @@ fields in base64).
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from pydantic import BaseModel
 
 from protocol import distill, embedding, evaluate, mesh, oracle, sim, student, teacher
 from protocol.common import ErrorCode, ErrorReply, Image, NDArray, Pose
+from protocol.limits import MAX_TEMPERATURE
 
 SAFE = [True, True, False, True, True, True, True, True, True, True, False, True, True]
 
@@ -21,9 +24,31 @@ def _img(n: int, s: int) -> Image:
     return Image(format="raw", array=NDArray.of(a))
 
 
-def _vec(*shape: int, dtype=np.float32) -> NDArray:
-    a = np.linspace(0.0, 1.0, int(np.prod(shape)), dtype=np.float64).reshape(shape)
-    return NDArray.of(a.astype(dtype))
+def _rre(classes: int, k: int, top: int) -> np.ndarray:
+    """float32 (classes,) a reciprocal-rank embedding: 1/1 .. 1/k on k classes, ``top`` the first,
+    L1-normalised (what embed/{ws}/fpv and embed/{ws}/lmd answer per image)."""
+    a = np.zeros(classes, dtype=np.float64)
+    ranked = (top + 7 * np.arange(k)) % classes
+    a[ranked] = 1.0 / np.arange(1, k + 1)
+    return (a / a.sum()).astype(np.float32)
+
+
+def _ranked(q: np.ndarray, safe: list[bool]) -> tuple[np.ndarray, np.ndarray]:
+    """(int16 ranks, float32 targets) of Q values over the safe actions: rank 1 the best safe, 0
+    unsafe; targets 1/rank L1-normalised (protocol/teacher.py RanksReply)."""
+    order = sorted((a for a in range(len(q)) if safe[a]), key=lambda a: -q[a])
+    ranks = np.zeros(len(q), dtype=np.int16)
+    ranks[order] = np.arange(1, len(order) + 1)
+    t = np.where(ranks > 0, 1.0 / np.maximum(ranks, 1), 0.0)
+    return ranks, (t / t.sum()).astype(np.float32)
+
+
+STUDENT_P = [0.05, 0.1, 0.0, 0.3, 0.2, 0.1, 0.05, 0.05, 0.05, 0.04, 0.0, 0.03, 0.03]
+"""the student example's probabilities over the safe actions of SAFE (0 where unsafe, sum 1): at
+temperature 0.2 the draw 0.5 chooses action 3 (protocol/student.py's draw rule)"""
+
+Q = [-abs(a - 5) - 0.01 * a for a in range(13)]
+"""the teacher example's Q values: action 5 the best, and safe"""
 
 
 def examples() -> dict[str, BaseModel]:
@@ -32,13 +57,15 @@ def examples() -> dict[str, BaseModel]:
     state = sim.EpisodeState(episode="7-0", step=3, pose=pose, safe=SAFE, collided=False, done=False,
                              success=False, path_length_m=1.5, collisions=0)
     observe = sim.ObserveSpec(fpv=True, fpv_size=16, local_map=True, local_map_size=11)
-    sample = distill.KdSample(workspace="apartment", episode="7-0", step=3, lmd=_vec(50), phi_deg=-32.5, shift=11,
-                              target=_vec(13), safe=NDArray.of(np.array(SAFE)), merged=2)
+    fpv_states = NDArray.of(_rre(600, 20, 37)[None])
+    ranks, targets = _ranked(np.array(Q), SAFE)
+    sample = distill.KdSample(workspace="apartment", episode="7-0", step=3, lmd=NDArray.of(_rre(600, 20, 3)), phi_deg=-32.5,
+                              shift=11, target=NDArray.of(targets), safe=NDArray.of(np.array(SAFE)), merged=2)
     ex: list[BaseModel] = [
         ErrorReply(code=ErrorCode.bad_request, message="StepRequest.actions.0: Input should be less than or equal to 12", field="actions.0"),
         mesh.HealthRequest(),
         mesh.HealthReply(service="sim", instance="host-42", version="0.1.0", uptime_s=12.5, workspaces=["apartment"],
-                         requests=10, errors=1, endpoints=["lmdpgn/sim/apartment/step"]),
+                         requests=10, errors=1, endpoints=["lmdpgn/sim/apartment/step"], host="host", pid=42),
         sim.InfoRequest(include_grid=True),
         sim.InfoReply(workspace="apartment", kind="builtin", source="generate.apartment seed 1", resolution_m=0.1,
                       origin=(0.0, 0.0), grid=NDArray.of(np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)),
@@ -58,19 +85,20 @@ def examples() -> dict[str, BaseModel]:
         oracle.BestActionRequest(poses=[pose]),
         oracle.BestActionReply(actions=[1], distances_m=[3.2]),
         embedding.FpvEmbedRequest(images=_img(1, 16), k=20),
-        embedding.FpvEmbedReply(rre=_vec(1, 600), top1=[37], k=20),
+        embedding.FpvEmbedReply(rre=fpv_states, top1=[37], k=20),
         embedding.LmdEmbedRequest(maps=_img(1, 11), k=5),
-        embedding.LmdEmbedReply(phi_deg=[-32.5], rre=_vec(1, 50), top1=[3], k=5),
-        teacher.RanksRequest(states=_vec(1, 600), safe=NDArray.of(np.array([SAFE]))),
-        teacher.RanksReply(q=_vec(1, 13), ranks=NDArray.of(np.arange(13, dtype=np.int16).reshape(1, 13)), targets=_vec(1, 13)),
-        teacher.ActRequest(states=_vec(1, 600), safe=NDArray.of(np.array([SAFE]))),
+        embedding.LmdEmbedReply(phi_deg=[-32.5], rre=NDArray.of(_rre(600, 5, 3)[None]), top1=[3], k=5),
+        teacher.RanksRequest(states=fpv_states, safe=NDArray.of(np.array([SAFE]))),
+        teacher.RanksReply(q=NDArray.of(np.array([Q], dtype=np.float32)), ranks=NDArray.of(ranks[None]),
+                           targets=NDArray.of(targets[None])),
+        teacher.ActRequest(states=fpv_states, safe=NDArray.of(np.array([SAFE]))),
         teacher.ActReply(actions=[5]),
         sample,
         distill.DatasetRequest(offset=0, limit=256, merged=True),
         distill.DatasetReply(samples=[sample], total=1, next_offset=None),
         student.StudentActRequest(local_maps=_img(1, 11), safe=NDArray.of(np.array([SAFE])), temperature=0.2,
                                   draws=NDArray.of(np.array([0.5]))),
-        student.StudentActReply(actions=[3], probs=_vec(1, 13)),
+        student.StudentActReply(actions=[3], probs=NDArray.of(np.array([STUDENT_P], dtype=np.float32))),
         evaluate.ScoreRequest(planner="oracle", episodes=100, seed=0, step_limit=50, fpv_size=64, trajectories=1),
         evaluate.ScoreReply(workspace="apartment", planner="oracle", episodes=100, success_rate=0.98,
                             success_ci95=(0.93, 0.994), spl=0.91, mean_final_distance_m=0.12, collisions_per_episode=0.0, seed=0,
@@ -126,4 +154,26 @@ def refused() -> list[dict]:
             for label, value in values.items():
                 wire = _set(to_wire(ex[model]), field, value)
                 cases.append({"name": f"{model}__{field.replace('.', '_')}__{label}", "model": model, "field": field, "wire": wire})
+    # a student's request, the one message every foreign student decodes (issue 18): each field
+    # wrong in the way another language's encoder is likely to get it wrong
+    act = to_wire(ex["StudentActRequest"])
+    png = {"format": "png", "array": None, "png": b"\x89PNG\r\n\x1a\n"}
+    for field, label, value in [
+        ("temperature", "str", "0.2"),
+        ("temperature", "true", True),
+        ("temperature", "over_the_limit", MAX_TEMPERATURE + 1.0),
+        ("temperature", "negative", -0.1),
+        ("safe.shape.0", "1.0", 1.0),
+        ("safe.dtype", "not_a_dtype", "bool8"),
+        ("draws.shape", "not_a_list", 1),
+        ("local_maps", "both_bodies", {**act["local_maps"], "png": png["png"]}),
+        ("local_maps", "no_body", {**act["local_maps"], "array": None}),
+        ("local_maps", "png_without_png", {**png, "png": None}),
+    ]:
+        cases.append({"name": f"StudentActRequest__{field.replace('.', '_')}__{label}", "model": "StudentActRequest",
+                      "field": field, "wire": _set(copy.deepcopy(act), field, value)})
+    wire = copy.deepcopy(act)
+    del wire["schema_version"]  # required on the wire, though a Python sender may leave it to the default
+    cases.append({"name": "StudentActRequest__schema_version__missing", "model": "StudentActRequest",
+                  "field": "schema_version", "wire": wire})
     return cases

@@ -93,9 +93,11 @@ def expected_files() -> dict[str, bytes]:
         files[f"vectors/refused/{case['name']}.msgpack"] = msgpack.packb(case["wire"], use_bin_type=True)
     files["vectors/refused/index.json"] = _dumps({
         "doc": "each payload must be refused with an ErrorReply of this code naming this field (a dotted path); "
-               "'value' is the field's wrong value as msgpack carries it (1.0 is a msgpack float, not an integer)",
+               "'value' is the field's wrong value as msgpack carries it (1.0 is a msgpack float, not an integer); "
+               "'missing': the payload lacks the field",
         "refused": [{"file": f"{c['name']}.msgpack", "model": c["model"], "field": c["field"], "code": "bad_request",
-                     "value": _json_bytes(_value_at(c["wire"], c["field"]))} for c in cases],
+                     **({"value": _json_bytes(_value_at(c["wire"], c["field"]))} if _has(c["wire"], c["field"])
+                        else {"missing": True})} for c in cases],
     }).encode()
     return files
 
@@ -105,6 +107,14 @@ def _value_at(wire: dict, path: str):
     for p in path.split("."):
         node = node[int(p)] if isinstance(node, list) else node[p]
     return node
+
+
+def _has(wire: dict, path: str) -> bool:
+    try:
+        _value_at(wire, path)
+    except (KeyError, IndexError):
+        return False
+    return True
 
 
 def _files_under(d: Path) -> list[Path]:

@@ -18,6 +18,7 @@ from typing import Literal
 from pydantic import BaseModel
 
 from protocol import distill, embedding, evaluate, mesh, oracle, sim, student, teacher
+from protocol.limits import MAX_BATCH
 
 DEFAULT_PREFIX = "lmdpgn"
 _PARAM = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -114,7 +115,7 @@ def _key_regex(template: str, prefix_: str) -> re.Pattern:
     return re.compile(rx)
 
 
-ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None, "liveliness token: the service instance is up")
+ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None, "liveliness token: the service instance is up, declared after its queryables (a student: alive/student/{name})")
 HEALTH = Endpoint("{service}/{instance}/health", "query", mesh.HealthRequest, mesh.HealthReply, "version, uptime, workspaces, requests served, errors")
 
 SIM_INFO = Endpoint("sim/{workspace}/info", "query", sim.InfoRequest, sim.InfoReply, "workspace facts: grid, goal, start range, free-space box")
@@ -134,7 +135,7 @@ ORACLE_REWARD = Endpoint("oracle/{workspace}/reward", "query", oracle.RewardRequ
 ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.BestActionRequest, oracle.BestActionReply, "the safe action geodesically closest to the goal")
 
 EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply, "first-person images to 600-dim RRE")
-EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the 50-dim LMD RRE")
+EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the LMD RRE over the artefact's C classes (600 with the defaults: 50 cells x 12 frame bins)")
 
 TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets")
 TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher")
@@ -142,7 +143,10 @@ TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, t
 KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made")
 KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged")
 
-STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply, "any student, any language: local maps to actions")
+STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.StudentActRequest, student.StudentActReply,
+                       f"any student, any language: 1 to {MAX_BATCH} local maps (MAX_BATCH) to actions, drawn at the request's "
+                       f"temperature ({student.ACT_TEMPERATURE} when it names none; the most probable at 0); the student "
+                       "declares alive/student/{name}")
 
 EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on the fixed, seeded test episodes of a workspace")
 

@@ -82,6 +82,21 @@ MAX_EVAL_EPISODE_STEPS = 1024 * 50
 MAX_TRAJECTORIES = 32
 """episode trajectories one evaluation answers"""
 
+MAX_SEED = 2**63 - 1
+"""the largest seed of any message (``ResetRequest``, ``RenderRequest``, ``ScoreRequest`` and its
+reply): a signed 64-bit integer, which every msgpack decoder reads as a plain integer. One bound
+for every seed field, so that a seed the evaluator takes is one the simulator takes (issue 18: a
+score with seed 2^63 answered ``internal`` when the simulator refused the evaluator's reset)"""
+
+PLANNER_CALL_TIMEOUT_S = 60.0
+"""seconds the evaluator waits at most for each answer of a planner on the mesh (one act call of a
+batch of at most 256 episodes); a planner past it is ``bad_planner``. Above the teacher's own 30 s
+wait for the embedding service, so that a slow embedding's error reaches the evaluator first.
+A ``ScoreRequest`` may ask for less (``planner_timeout_s``)"""
+
+MIN_PLANNER_CALL_TIMEOUT_S = 0.1
+"""the shortest per-call deadline a ``ScoreRequest`` may ask for, seconds"""
+
 MAX_DATASET_PAGE = 4096
 """distillation samples per page of ``kd/{ws}/dataset``"""
 
@@ -104,4 +119,5 @@ MAX_MODEL_WIDTH = 1024
 """channels of the first stage a classifier artefact's metadata may claim"""
 
 MAX_STUDENT_INPUT = 4096
-"""descriptor length a student artefact's metadata may claim (the LMD has 50, a fine grid 200)"""
+"""descriptor length a student artefact's metadata may claim (the LMD has 600 classes with the defaults, 2,400 on
+the 20 x 10 grid)"""

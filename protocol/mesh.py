@@ -20,3 +20,8 @@ class HealthReply(Message):
     requests: int = Field(0, description="queries answered, error replies included")
     errors: int = Field(0, description="queries answered with an ErrorReply")
     endpoints: list[str] = Field(default_factory=list, description="key expressions this instance serves")
+    host: str | None = Field(None, description="the host the instance runs on, as instance ids spell it; None from an "
+                             "implementation that does not say")
+    pid: int | None = Field(None, ge=1, description="the instance's process id on that host, so that `lmdpgn status` "
+                            "knows which process of `lmdpgn up` it is whatever its instance is named (issue 18); None "
+                            "from an implementation that does not say")

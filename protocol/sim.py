@@ -19,6 +19,7 @@ from protocol.limits import (
     MAX_BATCH,
     MAX_EPISODES,
     MAX_IMAGE_BATCH_BYTES,
+    MAX_SEED,
     MAX_STEP_LIMIT,
 )
 
@@ -68,7 +69,7 @@ class ResetRequest(Message):
 
     count: int = Field(1, ge=1, le=MAX_EPISODES, description="episodes to start; also count x side^2 x 3 bytes of each "
                        f"kind of image observed is at most {MAX_IMAGE_BATCH_BYTES} (protocol/limits.py)")
-    seed: int = Field(0, ge=0, le=2**63 - 1)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     step_limit: int = Field(50, ge=1, le=MAX_STEP_LIMIT, description="steps before the episode ends unsuccessful")
     starts: list[Pose] | None = Field(None, max_length=MAX_EPISODES, description="explicit start poses (world frame); else drawn from the start-distance range")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
@@ -125,7 +126,7 @@ class RenderRequest(Message):
     poses: NDArray = Field(description=f"float64 (N, 3): x m, y m, psi deg, world frame; N <= {MAX_BATCH}, and N x side^2 x 3 "
                                        f"bytes of each kind of image asked for is at most {MAX_IMAGE_BATCH_BYTES}")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
-    seed: int = Field(0, ge=0, le=2**63 - 1, description="seeds the noise when observe.noise")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds the noise when observe.noise")
 
     @model_validator(mode="after")
     def _poses_shape(self) -> "RenderRequest":

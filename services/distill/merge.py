@@ -1,8 +1,9 @@
 """Sampling-efficient distillation: samples that are the same place in the invariant frame become
-one, their targets averaged (DESIGN section 7, the paper's "sampling-efficient KD").
+one, their targets averaged (docs/design.md §7, the paper's "sampling-efficient KD").
 
-The test of "the same place": the cosine similarity of the two 50-dim local map descriptors
-(reciprocal-rank embeddings over place cells, all of one norm for a given K) is at least
+The test of "the same place": the cosine similarity of the two local map descriptors
+(reciprocal-rank embeddings over the LMD classes, 600 with the defaults, all of one norm for a
+given K) is at least
 ``threshold``. Samples are taken in the order they were made; each joins the most similar merged
 sample if that one passes the test, else it starts a new one. A merged sample keeps the
 descriptor of the first raw sample that made it (so it never drifts), averages the canonical
@@ -17,12 +18,12 @@ from typing import NamedTuple
 import numpy as np
 
 DEFAULT_THRESHOLD = 0.98
-"""cosine similarity at or above which two descriptors are one place (measured: README)"""
+"""cosine similarity at or above which two descriptors are one place (docs/decisions.md)"""
 
 
 class Merged(NamedTuple):
     lmd: np.ndarray
-    """float32 (M, 50) the first member's descriptor"""
+    """float32 (M, D) the first member's descriptor (D: the LMD classes, 600 with the defaults)"""
     target: np.ndarray
     """float32 (M, 13) mean canonical target of the members"""
     safe: np.ndarray

@@ -1,4 +1,4 @@
-"""Run test episodes of any planner through the mesh and score them (DESIGN section 8).
+"""Run test episodes of any planner through the mesh and score them (docs/design.md §8).
 
 A planner is anything with ``act(states, observations) -> list[int]`` (a ``Planner``): the
 random planner, the oracle, the teacher, the student and any foreign student are scored by the
@@ -10,8 +10,13 @@ Episodes are stepped in batches of at most ``batch`` (by default as many as keep
 images under 4 MiB, at most 256: 224 x 224 first-person images of 500 episodes would not fit
 in one 64 MiB message). The result does not depend on the batch: every episode draws from its
 own generator, and batches are asked in episode order within a step, so that even the random
-planner's single generator draws in the same order. A planner that fails on the mesh (no reply,
-or an error reply) raises ``PlannerFailed``, which names the planner, its key and the steps done.
+planner's single generator draws in the same order. A planner that fails on the mesh raises
+``PlannerFailed``, which names the planner, its key and the step, with the code the evaluator
+answers: ``not_ready`` when nothing serves its key or it answers an ErrorReply, ``bad_planner``
+when it misbehaves (protocol/evaluate.py): no answer within its per-call deadline (``timeout``),
+a reply that does not decode, or other than one action in 0..12 per episode asked about. A planner
+on the mesh is asked with ``ask_first`` (services/mesh/first_reply.py): its first reply to a query
+counts; later ones are ignored, counted in its ``ignored_replies`` and logged.
 
 Faults: a simulator or oracle that goes away is waited for (services/mesh/retry.py), and the
 episodes of a restarted simulator are re-created with the same seed and actions
@@ -20,15 +25,18 @@ episodes of a restarted simulator are re-created with the same seed and actions
 
 from __future__ import annotations
 
+import logging
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 from protocol import keys
-from protocol.common import NDArray, Pose
+from protocol.common import NUM_ACTIONS, NDArray, Pose
+from protocol.limits import PLANNER_CALL_TIMEOUT_S
 from protocol.oracle import BestActionRequest, DistanceRequest
 from protocol.sim import (
     EpisodeState,
@@ -42,9 +50,12 @@ from protocol.student import StudentActRequest
 from protocol.teacher import ActRequest
 from services.core.draws import episode_draws
 from services.evaluate.metrics import summarise
+from services.mesh.first_reply import BadReply, ask_first
 from services.mesh.replicas import SpreadEpisodes
 from services.mesh.retry import ServiceLost, retrying, service_label
 from services.mesh.runtime import NoReply, RemoteError, ask
+
+log = logging.getLogger("lmdpgn.evaluate")
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
 
@@ -73,6 +84,26 @@ class Planner(Protocol):
     def act(self, states: list[EpisodeState], obs: Observations, index: list[int]) -> list[int]:
         """Actions (robot frame, 0..12) for ``states``, which are ``obs.states[index]``."""
         ...
+
+
+_late_lock = threading.Lock()
+
+
+def ask_planner(planner, endpoint: keys.Endpoint, request, states: list[EpisodeState], **params: str):
+    """``planner``'s answer to ``request`` (``ask_first``: the first reply, within ``planner.timeout``
+    s); a later reply to the same query is counted in ``planner.ignored_replies`` and logged once."""
+    step = states[0].step + 1 if states else 0
+
+    def late() -> None:
+        with _late_lock:
+            planner.ignored_replies += 1
+            first = planner.ignored_replies == 1
+        if first:
+            log.warning("planner %s answered more than once to one query on %s at step %d; the first reply counts, "
+                        "later ones are ignored (counted in ScoreReply.ignored_replies)", planner.name, planner.key, step)
+
+    return ask_first(planner.session, endpoint, request, timeout=planner.timeout, prefix=planner.prefix, on_late=late,
+                     **params)
 
 
 @dataclass
@@ -105,6 +136,8 @@ class OraclePlanner:
     observe: ObserveSpec = field(default_factory=lambda: NO_IMAGES)
     timeout: float = 30.0
     """seconds to wait for each answer"""
+    ignored_replies: int = 0
+    """replies after the first to one query (the first counts)"""
 
     @property
     def key(self) -> str:
@@ -113,8 +146,7 @@ class OraclePlanner:
 
     def act(self, states, obs, index):
         req = BestActionRequest(poses=[s.pose for s in states])
-        reply = ask(self.session, keys.ORACLE_BEST_ACTION, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace)
-        return reply.actions
+        return ask_planner(self, keys.ORACLE_BEST_ACTION, req, states, workspace=self.workspace).actions
 
 
 @dataclass
@@ -127,8 +159,10 @@ class TeacherPlanner:
     fpv_size: int = 64
     name: str = "teacher"
     observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
-    timeout: float = 60.0
+    timeout: float = PLANNER_CALL_TIMEOUT_S
     """seconds to wait for each answer"""
+    ignored_replies: int = 0
+    """replies after the first to one query (the first counts)"""
 
     def __post_init__(self):
         if self.observe is None:
@@ -141,7 +175,7 @@ class TeacherPlanner:
     def act(self, states, obs, index):
         safe = np.array([s.safe for s in states], dtype=bool)
         req = ActRequest(images=obs.fpv, safe=NDArray.of(safe))
-        return ask(self.session, keys.TEACHER_ACT, req, timeout=self.timeout, prefix=self.prefix, workspace=self.workspace).actions
+        return ask_planner(self, keys.TEACHER_ACT, req, states, workspace=self.workspace).actions
 
 
 @dataclass
@@ -155,8 +189,10 @@ class StudentPlanner:
     local_map_size: int = 51
     name: str = ""
     observe: ObserveSpec = field(default=None)  # type: ignore[assignment]
-    timeout: float = 60.0
+    timeout: float = PLANNER_CALL_TIMEOUT_S
     """seconds to wait for each answer"""
+    ignored_replies: int = 0
+    """replies after the first to one query (the first counts)"""
     temperature: float | None = None
     """the student's acting temperature (StudentActRequest); None: its own"""
 
@@ -175,8 +211,7 @@ class StudentPlanner:
         draws = episode_draws([s.episode for s in states], [s.step for s in states], salt=STUDENT_SALT)
         req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe), temperature=self.temperature,
                                 draws=NDArray.of(draws))
-        return ask(self.session, keys.STUDENT_ACT, req, timeout=self.timeout, prefix=self.prefix, name=self.student,
-                   workspace=self.workspace).actions
+        return ask_planner(self, keys.STUDENT_ACT, req, states, name=self.student, workspace=self.workspace).actions
 
 
 @dataclass
@@ -236,15 +271,51 @@ def make_planner(text: str, session, workspace: str, prefix: str | None = None, 
 
 
 class PlannerFailed(RuntimeError):
-    """A planner on the mesh gave no usable answer in the middle of a run."""
+    """A planner gave no usable answer in the middle of a run, after ``steps`` steps.
 
-    def __init__(self, planner: Planner, steps: int, step_limit: int, cause: Exception):
+    ``code`` is what the evaluator answers: ``not_ready`` (nothing serves the planner's key, or it
+    answered an ErrorReply: ``cause``) or ``bad_planner`` (``cause`` says how it misbehaved). The
+    message is one sentence naming the planner, its key and the step.
+    """
+
+    def __init__(self, planner: Planner, steps: int, step_limit: int, cause: Exception | str, code: str = "not_ready"):
         key = getattr(planner, "key", "its key")
-        verb = "failed" if isinstance(cause, RemoteError) else "stopped answering"
-        super().__init__(f"planner {planner.name} {verb} on {key} after {steps} of {step_limit} steps: {cause}")
+        if code == "bad_planner":
+            text = f"planner {planner.name} on {key} at step {steps + 1} of {step_limit}: {cause}"
+        else:
+            verb = "failed" if isinstance(cause, RemoteError) else "stopped answering"
+            text = f"planner {planner.name} {verb} on {key} after {steps} of {step_limit} steps: {cause}"
+        super().__init__(text)
         self.planner = planner.name
         self.steps = steps
         self.cause = cause
+        self.code = code
+
+    @classmethod
+    def of(cls, planner: Planner, steps: int, step_limit: int, exc: Exception) -> PlannerFailed:
+        """The failure that a planner's exception on the mesh stands for."""
+        if isinstance(exc, BadReply):
+            return cls(planner, steps, step_limit, str(exc), "bad_planner")
+        if isinstance(exc, NoReply) and exc.reason == "timeout":
+            return cls(planner, steps, step_limit, f"it did not answer within its deadline of {getattr(planner, 'timeout', 0):g} s "
+                       f"(ScoreRequest.planner_timeout_s, at most {PLANNER_CALL_TIMEOUT_S:g} s)", "bad_planner")
+        return cls(planner, steps, step_limit, exc)
+
+
+def action_problem(actions, episodes: list[str]) -> str | None:
+    """What is wrong with a planner's ``actions`` for ``episodes`` (one action in 0..12 each, robot
+    frame), as a phrase; None when nothing is."""
+    if not isinstance(actions, (list, tuple)):
+        return f"it answered {type(actions).__name__} instead of a list of actions"
+    if len(actions) != len(episodes):
+        return (f"it answered {len(actions)} actions for the {len(episodes)} episodes it was asked about "
+                f"(one action in 0..{NUM_ACTIONS - 1} per episode)")
+    for a, episode in zip(actions, episodes):
+        if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
+            return f"it answered {a!r} for episode {episode}, which is not an action (an integer in 0..{NUM_ACTIONS - 1})"
+        if not 0 <= a < NUM_ACTIONS:
+            return f"it answered action {a} for episode {episode}, outside 0..{NUM_ACTIONS - 1}"
+    return None
 
 
 def _subset(obs: Observations, index: list[int]) -> Observations:
@@ -338,9 +409,13 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
             try:
                 actions = retrying(lambda sub=sub, live=live: planner.act(sub.states, sub, live), f"planner {planner.name}",
                                    seen=seen, backoff=planner_backoff)
-            except (NoReply, RemoteError) as exc:
-                raise PlannerFailed(planner, t, step_limit, exc.cause if isinstance(exc, ServiceLost) else exc) from None
-            obs = sim.step(StepRequest(episodes=[s.episode for s in sub.states], actions=actions, observe=planner.observe))
+            except (NoReply, RemoteError, BadReply) as exc:
+                raise PlannerFailed.of(planner, t, step_limit, exc.cause if isinstance(exc, ServiceLost) else exc) from None
+            episode_ids = [s.episode for s in sub.states]
+            problem = action_problem(actions, episode_ids)
+            if problem:  # checked here, where the answer arrives, so that the simulator is asked only valid steps
+                raise PlannerFailed(planner, t, step_limit, problem, "bad_planner")
+            obs = sim.step(StepRequest(episodes=episode_ids, actions=[int(a) for a in actions], observe=planner.observe))
             batches[j] = obs
             stepped = True
             for s in obs.states:

@@ -1,4 +1,4 @@
-"""Evaluation metrics (DESIGN sections 1 and 8).
+"""Evaluation metrics (docs/design.md §1 and §8).
 
 A record is one finished episode, a mapping or an object with the fields
 ``success`` (bool), ``shortest_path_m`` (l: geodesic distance from the start to the goal),

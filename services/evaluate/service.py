@@ -9,10 +9,17 @@ when asked, their poses. ``ppo:NAME``, a PPO model of the data folder (services/
 this process.
 
 - The cost is checked before any work: at most ``MAX_EPISODES`` episodes (one reset of the
-  simulator) and ``MAX_EPISODE_STEPS`` episodes x steps.
-- A planner that stops answering (nothing serves its key any more, or no reply within
-  ``planner_timeout_s``) or answers an error is ``not_ready``, naming the planner, its key and
-  the steps done: the request never hangs on it.
+  simulator) and ``MAX_EPISODE_STEPS`` episodes x steps; the seed is at most ``MAX_SEED``, the
+  simulator's bound (the schema says it: ``bad_request`` on ``seed``).
+- A workspace no simulator hosts is ``not_found`` while some simulator is live (liveliness
+  ``alive/sim/*``), and ``not_ready`` when none is: then the evaluator cannot tell.
+- A planner on the mesh that misbehaves is ``bad_planner``, in one sentence naming the planner,
+  its key, the step and what was wrong: no answer within the per-call deadline (the request's
+  ``planner_timeout_s``, at most this evaluator's, ``PLANNER_CALL_TIMEOUT_S`` by default), a
+  reply that does not decode, or other than one action in 0..12 per episode. One that nothing
+  serves, or that answers an ErrorReply, is ``not_ready``. Either way the score ends at once: it
+  never hangs on the planner longer than one deadline. Replies after the first to one query are
+  ignored and counted (``ScoreReply.ignored_replies``, and a warning in the log).
 - Scoring runs in the endpoint's own worker thread (services/mesh/runtime.py), so that the
   service's ``health`` answers while a scoring runs. Requests are scored one at a time.
 
@@ -34,7 +41,7 @@ from protocol.sim import InfoRequest
 from services.evaluate.episodes import PlannerFailed, evaluate, make_planner
 from services.evaluate.pictures import MapView, Panel, draw_panels, episode_title
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, ask, wait_for_signal
+from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, alive, ask, wait_for_signal
 
 log = logging.getLogger("lmdpgn.evaluate")
 
@@ -48,12 +55,13 @@ PICTURE_EPISODES = 4
 
 
 class Evaluator:
-    def __init__(self, session, prefix: str | None = None, data_dir: str | Path = "data", planner_timeout_s: float = 60.0):
+    def __init__(self, session, prefix: str | None = None, data_dir: str | Path = "data",
+                 planner_timeout_s: float = limits.PLANNER_CALL_TIMEOUT_S):
         self.session = session
         self.prefix = prefix
         self.data_dir = Path(data_dir)
         self.planner_timeout_s = planner_timeout_s
-        """seconds to wait for each answer of a planner before it counts as stopped"""
+        """seconds to wait at most for each answer of a planner (a request may ask for less)"""
         self.on_new_workspace = lambda ws: None
         self._seen: set[str] = set()
 
@@ -71,7 +79,13 @@ class Evaluator:
         try:
             info = ask(self.session, keys.SIM_INFO, InfoRequest(include_grid=True), timeout=10.0, prefix=self.prefix,
                        workspace=workspace)
-        except NoReply:
+        except NoReply as exc:
+            # the simulator declares one key per hosted workspace: a live simulator and no match is a
+            # workspace nobody hosts; without any live simulator the evaluator cannot tell
+            if exc.reason == "unmatched" and alive(self.session, self.prefix, "sim", timeout=1.0):
+                raise ServiceError("not_found", f"no simulator on the mesh hosts workspace {workspace!r}: host it with "
+                                   f"`lmdpgn up --workspace {workspace}` (or `lmdpgn serve sim --workspace {workspace}`)",
+                                   "workspace") from None
             raise ServiceError("not_ready", f"no simulator answers for {workspace!r}: start "
                                f"`lmdpgn serve sim --workspace {workspace}`") from None
         except RemoteError as exc:
@@ -81,9 +95,10 @@ class Evaluator:
 
     def score(self, req: ScoreRequest, workspace: str) -> ScoreReply:
         self.check(req)
+        deadline = min(self.planner_timeout_s, req.planner_timeout_s or self.planner_timeout_s)
         try:
             planner = make_planner(req.planner, self.session, workspace, self.prefix, seed=req.seed, fpv_size=req.fpv_size,
-                                   timeout=self.planner_timeout_s, data_dir=str(self.data_dir))
+                                   timeout=deadline, data_dir=str(self.data_dir))
         except ValueError as exc:
             raise ServiceError("bad_request", str(exc), "planner") from None
         view = self._map(workspace)
@@ -92,7 +107,7 @@ class Evaluator:
         try:
             summary, records = evaluate(self.session, workspace, planner, req.episodes, req.seed, req.step_limit, self.prefix)
         except PlannerFailed as exc:
-            raise ServiceError("not_ready", str(exc)) from None
+            raise ServiceError(exc.code, str(exc)) from None
         except NoReply as exc:
             raise ServiceError("not_ready", f"scoring {req.planner} on {workspace!r} needs the simulator and the oracle: {exc}") from None
         except RemoteError as exc:
@@ -102,11 +117,14 @@ class Evaluator:
             self._seen.add(workspace)
             self.on_new_workspace(workspace)
         log.info("%s on %s: success %.3f, SPL %.3f", req.planner, workspace, summary["success_rate"], summary["spl"])
+        ignored = getattr(planner, "ignored_replies", 0)
+        if ignored:
+            log.warning("%s on %s: %d replies after the first to one query were ignored", req.planner, workspace, ignored)
         return ScoreReply(**{k: summary[k] for k in ("workspace", "planner", "episodes", "success_rate", "success_ci95", "spl",
                                                      "mean_final_distance_m", "collisions_per_episode", "seed")},
                           picture=self._picture(view, req, workspace, records),
                           trajectories=[NDArray.of(np.asarray(r["trajectory"], dtype=np.float64))
-                                        for r in records[:req.trajectories]] or None)
+                                        for r in records[:req.trajectories]] or None, ignored_replies=ignored)
 
     def _picture(self, view: MapView, req: ScoreRequest, workspace: str, records: list[dict]) -> str | None:
         """Draw the first episodes; a picture that cannot be written is logged, not an error (the

@@ -1,7 +1,8 @@
-"""The student MLP (DESIGN section 7): 50 -> 2048 -> 1024 -> 13, ReLU, softmax; KL loss.
+"""The student MLP (docs/design.md §7): D -> 2048 -> 1024 -> 13, ReLU, softmax; KL loss.
 
-Inputs are local map descriptors (the 50-dim reciprocal-rank embedding over place cells); outputs
-are probabilities over the 13 actions in the canonical frame of the local map (theta_o and the
+Inputs are local map descriptors (the reciprocal-rank embedding over the LMD classifier's D
+classes: place cells x frame bins, 600 with the defaults; 50 in the paper); outputs are
+probabilities over the 13 actions in the canonical frame of the local map (theta_o and the
 12 subgoals at 0.5 m, 30 degrees apart from the canonical axis).
 """
 
@@ -10,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch import nn
+
+from protocol.student import ACT_TEMPERATURE  # noqa: F401  the one source: the wire contract states it
 
 
 def build_mlp(d_in: int = 50, hidden: tuple[int, ...] = (2048, 1024), n_out: int = 13) -> nn.Sequential:
@@ -51,15 +54,6 @@ def canonical_probs(model: nn.Module, descriptors: np.ndarray, batch: int = 4096
     return (torch.cat(out) if out else torch.zeros((0, 13))).numpy().astype(np.float32)
 
 
-ACT_TEMPERATURE = 0.2
-"""The student draws its action with probability proportional to p^(1/T) over the safe actions.
-A memoryless policy on an aliased observation (one descriptor for every pose of a place) repeats
-itself: argmax (T = 0) sent a robot that reached the goal's cell round the same loop until the
-step limit (Singh, Jaakkola & Jordan 1994: a stochastic memoryless policy can do arbitrarily
-better than any deterministic one). Measured (README, "The student draws its actions"): on the demo's
-data, five seeds, T in 0.1-0.3 all beat argmax by far and 0.5 lost again."""
-
-
 def act(probs_robot: np.ndarray, safe: np.ndarray, temperature: float = 0.0,
         draws: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(actions int64 (N,), probabilities renormalised over the safe actions), robot frame.
@@ -68,7 +62,8 @@ def act(probs_robot: np.ndarray, safe: np.ndarray, temperature: float = 0.0,
     drawn with probability proportional to p^(1/temperature) over the safe actions, by inverse CDF
     of ``draws`` (N,) uniform in [0, 1) (the first action, in index order, whose cumulative weight
     exceeds draw x total), so that equal draws give equal actions. A row with no safe action answers
-    0 and all-zero probabilities.
+    0 and all-zero probabilities. This is the wire contract's draw rule (protocol/student.py
+    ``StudentActRequest``), which every student follows.
     """
     p = np.where(safe, probs_robot, 0.0).astype(np.float64)
     tot = p.sum(axis=1, keepdims=True)

@@ -1,7 +1,9 @@
 """A student on the mesh: ``student/{name}/{ws}/act``, local maps and safe masks to actions.
 
-local map -> ``embed/{ws}/lmd`` (phi and the 50-dim descriptor) -> MLP -> probabilities over the
-canonical actions -> back to the robot's frame by phi (protocol/actions.py) -> safe mask -> argmax.
+local map -> ``embed/{ws}/lmd`` (phi and the descriptor over the LMD classes, 600 with the defaults)
+-> MLP -> probabilities over the canonical actions -> back to the robot's frame by phi
+(protocol/actions.py) -> safe mask -> an action drawn at the temperature (protocol/student.py: 0.2
+unless the request names one; the most probable at 0).
 The model of a workspace is ``{data_dir}/models/{ws}/student-{name}.pt`` (``lmdpgn train
 student``), read on first use and again whenever the file changes, so that a student trained
 while the service runs is served without a restart. Wiring only: the logic is mlp.py.
@@ -46,7 +48,7 @@ class Student:
         self._files: FileCache[tuple[object, dict]] = FileCache()
         self.on_new_workspace = lambda ws: None
         self.temperature = temperature
-        """for requests that name none (0: argmax, DESIGN section 7's rule)"""
+        """for requests that name none (0: the most probable safe action, the paper's rule, docs/design.md §7)"""
         self.rng = np.random.default_rng()  # for requests without draws: any robot's, not reproducible
         self._rng_lock = threading.Lock()
 

@@ -11,9 +11,10 @@
 //      README's rules (floats as float64 wherever the schema says `number`, ints as the smallest
 //      msgpack int, bytes as bin, nil for null, every field present) and compares the bytes with
 //      the golden file,
-//   5. checks the rules the schema cannot say (NDArray data length, Image's one body),
+//   5. checks the rule the schema cannot say (NDArray data length),
 //   6. validates mutated messages (unknown field at the top and nested, wrong types, a required
-//      field missing, bad base64, a str where bin belongs) and requires every one to be refused,
+//      field missing, schema_version missing, bad base64, a str where bin belongs, an Image with
+//      both bodies or none) and requires every one to be refused,
 //   7. checks that every payload of protocol/vectors/refused/ (strict wire types: true, 1.0 or "1"
 //      for an integer, 0 or 1 for a boolean) breaks its schema at the field its index names.
 //
@@ -270,7 +271,7 @@ function toWire(v, schemaNode, root, from, order, where, notes) {
   }
 }
 
-/** Rules the JSON Schema cannot state (pydantic model validators), as the README gives them. */
+/** The rule the JSON Schema cannot state (a pydantic model validator), as the README gives it. */
 function semanticChecks(refName, obj, where) {
   if (refName === "NDArray") {
     const count = obj.shape.reduce((a, x) => a * Number(x), 1);
@@ -278,10 +279,6 @@ function semanticChecks(refName, obj, where) {
     if (obj.data.length !== need) {
       throw new ContractError(`${where}: NDArray data holds ${obj.data.length} bytes, shape ${JSON.stringify(obj.shape)} ${obj.dtype} needs ${need}`);
     }
-  }
-  if (refName === "Image") {
-    if (obj.format === "raw" && (obj.array == null || obj.png != null)) throw new ContractError(`${where}: format raw needs 'array' and no 'png'`);
-    if (obj.format === "png" && (obj.png == null || obj.array != null)) throw new ContractError(`${where}: format png needs 'png' and no 'array'`);
   }
 }
 
@@ -366,6 +363,21 @@ function binaryPaths(v, schemaNode, root, path = [], out = []) {
   return out;
 }
 
+/** Paths to the Image values in v (their one-body rule is the schema's own, a oneOf). */
+function imagePaths(v, schemaNode, root, path = [], out = []) {
+  const branches = branchesOf(schemaNode, root).filter((b) => fits(b.kind, v, "json"));
+  const b = branches.find((x) => x.kind !== "null") ?? branches[0];
+  if (!b) return out;
+  if (b.kind === "object" && isPlainObject(v)) {
+    if (b.refName === "Image") out.push(path);
+    for (const [k, x] of Object.entries(v)) imagePaths(x, b.node.properties?.[k] ?? true, root, [...path, k], out);
+  } else if (b.kind === "array" && Array.isArray(v)) {
+    const prefix = b.node.prefixItems ?? [];
+    v.forEach((x, i) => imagePaths(x, i < prefix.length ? prefix[i] : b.node.items ?? true, root, [...path, i], out));
+  }
+  return out;
+}
+
 function setAt(obj, path, value) {
   let o = obj;
   for (const k of path.slice(0, -1)) o = o[k];
@@ -383,10 +395,11 @@ function mutations(model, schema, json, wire) {
   out.push(["schema_version as a str", "json", { ...clone(json), schema_version: "1" }]);
   out.push(["schema_version as a float", "json", { ...clone(json), schema_version: 1.5 }]);
   const required = schema.required ?? [];
-  if (required.length > 0) {
+  for (const k of [required.find((r) => r !== "schema_version"), "schema_version"]) {
+    if (k === undefined || !required.includes(k)) continue;
     const m = clone(json);
-    delete m[required[0]];
-    out.push([`required '${required[0]}' missing`, "json", m]);
+    delete m[k];
+    out.push([`required '${k}' missing`, "json", m]);
   }
   for (const [k, sub] of Object.entries(schema.properties ?? {})) {
     if (k === "schema_version") continue;
@@ -401,6 +414,17 @@ function mutations(model, schema, json, wire) {
     const m = clone(json);
     setAt(m, [...nested, "zz_not_a_field"], 1);
     out.push([`unknown field in ${nested.join(".")}`, "json", m]);
+  }
+  const images = imagePaths(json, schema, schema);
+  if (images.length > 0) {
+    const p = images[0];
+    const image = getAt(json, p);
+    const both = clone(json);
+    setAt(both, p, { ...image, array: image.array ?? { dtype: "uint8", shape: [1, 1, 3], data: "AAAA" }, png: image.png ?? "iVBORw==" });
+    out.push([`${p.join(".")} with both bodies`, "json", both]);
+    const none = clone(json);
+    setAt(none, p, { ...image, array: null, png: null });
+    out.push([`${p.join(".")} with no body`, "json", none]);
   }
   const bins = binaryPaths(wire, schema, schema);
   if (bins.length > 0) {
@@ -535,7 +559,9 @@ function main() {
         const pointer = "/" + c.field.split(".").join("/");
         let refusedBy = null;
         if (!validate(jsonForm(wire))) {
-          refusedBy = validate.errors.some((e) => e.instancePath === pointer) ? "schema" : null;
+          // a missing field is reported at its parent, naming it
+          const at = (e) => (e.keyword === "required" ? `${e.instancePath}/${e.params.missingProperty}` : e.instancePath);
+          refusedBy = validate.errors.some((e) => at(e) === pointer) ? "schema" : null;
           if (!refusedBy) problems.push(`${c.file}: refused, but not at ${pointer}: ${ajv.errorsText(validate.errors)}`);
         } else {
           try {

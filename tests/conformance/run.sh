@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The second-language wire check (see check.mjs). Run by `make test`.
+# The second-language wire check (see check.mjs), then the same contract against a live simulator
+# (see live.mjs). Run by `make test`.
 # No node: says so loudly and exits 0. Installs the pinned packages (npm ci) only when
 # node_modules is missing or package-lock.json changed since the last install, so a second run
 # needs no network.
@@ -30,4 +31,45 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     printf '%s' "$want" >"$stamp"
 fi
 
-exec node check.mjs
+status=0
+node check.mjs || status=1
+
+# The live check (live.mjs): a real router and the simulator for one built-in workspace on a free
+# loopback port, started with the project's own command and stopped on exit, whatever happens.
+root=$(cd ../.. && pwd)
+py="$root/.venv/bin/python"
+lmdpgn="$root/.venv/bin/lmdpgn"
+if [ ! -x "$lmdpgn" ]; then
+    echo "######################################################################"
+    echo "SKIPPED: no $lmdpgn (make install) — the live wire check did not run"
+    echo "######################################################################"
+    exit "$status"
+fi
+port=$("$py" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+endpoint="tcp/127.0.0.1:$port"
+prefix="conformance$port"
+logs=$(mktemp -d)
+pids=()
+stop() {
+    for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+    for _ in $(seq 50); do
+        alive=0
+        for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+        [ "$alive" = 0 ] && break
+        sleep 0.1
+    done
+    for pid in "${pids[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
+    rm -rf "$logs"
+}
+trap stop EXIT
+(cd "$root" && exec "$lmdpgn" router --listen "$endpoint" --prefix "$prefix") >"$logs/router.log" 2>&1 &
+pids+=($!)
+(cd "$root" && exec "$lmdpgn" serve sim --workspace apartment --connect "$endpoint" --prefix "$prefix") >"$logs/sim.log" 2>&1 &
+pids+=($!)
+# live.mjs waits for the simulator's liveliness token (60 s at most) before its first request
+if ! node live.mjs --connect "$endpoint" --prefix "$prefix" --service sim --workspace apartment --python "$py"; then
+    status=1
+    echo "live check failed; the services' logs:" >&2
+    tail -n 20 "$logs"/*.log >&2
+fi
+exit "$status"

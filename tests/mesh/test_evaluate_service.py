@@ -159,14 +159,15 @@ def test_a_student_on_the_mesh_is_scored_and_its_picture_is_drawn(mesh, students
 
 # -- failures --------------------------------------------------------------------------------------
 
-def test_a_planner_that_stops_answering_mid_run_is_not_ready_naming_it_promptly(mesh, students):
+def test_a_planner_that_stops_answering_mid_run_is_bad_planner_naming_it_promptly(mesh, students):
     students("foo", answers=3)
     t0 = time.monotonic()
     with pytest.raises(RemoteError) as info:
         score(mesh, planner="student:foo", episodes=4, seed=0, step_limit=50)
     waited = time.monotonic() - t0
-    assert info.value.code == ErrorCode.not_ready
-    assert "planner student:foo stopped answering on student/foo/apartment/act after 3 of 50 steps" in info.value.error.message
+    assert info.value.code == ErrorCode.bad_planner
+    assert ("planner student:foo on student/foo/apartment/act at step 4 of 50: it did not answer within its deadline "
+            f"of {PLANNER_TIMEOUT_S:g} s") in info.value.error.message
     assert waited < PLANNER_TIMEOUT_S + 8.0, waited
     assert score(mesh, planner="random", episodes=2).episodes == 2  # and the evaluator serves the next
 
@@ -207,11 +208,12 @@ def test_a_request_over_the_cost_limit_is_bad_request_before_any_work(mesh, epis
     assert _sim_requests(mesh) == before + 1  # the health question just asked, no reset
 
 
-def test_a_workspace_no_simulator_hosts_is_not_ready_naming_what_to_start(mesh):
+def test_a_workspace_no_live_simulator_hosts_is_not_found_on_workspace_naming_what_to_start(mesh):
     with pytest.raises(RemoteError) as info:
         score(mesh, planner="random", episodes=2, workspace="atlantis")
-    assert info.value.code == ErrorCode.not_ready
-    assert "lmdpgn serve sim --workspace atlantis" in info.value.error.message
+    print(f"\natlantis: {info.value.code.value} (field {info.value.field}): {info.value.error.message}")
+    assert (info.value.code, info.value.field) == (ErrorCode.not_found, "workspace")
+    assert "lmdpgn up --workspace atlantis" in info.value.error.message
 
 
 def test_health_answers_while_a_scoring_runs(mesh, students):
