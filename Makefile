@@ -36,12 +36,13 @@ test-multihost: $(STAMP)
 	bash tests/multihost/run.sh
 
 # PROFILE: default (three workspaces, 200 test episodes), quick (one workspace, tiny budgets,
-# data/quick), paper (VGG16 at 224 x 224, data/paper; hours without a GPU)
+# data/quick), paper (VGG16 at 224 x 224, data/paper; hours without a GPU); WS=FILE.yaml ...:
+# these workspaces instead of the profile's (names or workspace files, docs/own_map.md)
 demo: $(STAMP)
-	$(BIN)/lmdpgn demo --profile $(PROFILE)
+	$(BIN)/lmdpgn demo --profile $(PROFILE) $(if $(filter command line environment%,$(origin WS)),--workspace $(WS))
 
 up: $(STAMP) $(if $(SECURE),$(CERTS)/users.txt)
-	$(BIN)/lmdpgn up $(MESH_FLAGS)
+	$(BIN)/lmdpgn up $(MESH_FLAGS) $(if $(DATA_DIR),--data-dir $(DATA_DIR)) $(if $(RUN_DIR),--run-dir $(RUN_DIR))
 
 # a private CA, the router's certificate (127.0.0.1, localhost, HOSTS) and every principal's
 # certificate, key and password (services/mesh/secure.py); what exists is kept
@@ -53,7 +54,7 @@ $(CERTS)/users.txt:
 	$(MAKE) certs
 
 down:
-	test -x $(BIN)/lmdpgn && $(BIN)/lmdpgn down || true
+	test -x $(BIN)/lmdpgn && $(BIN)/lmdpgn down $(if $(RUN_DIR),--run-dir $(RUN_DIR)) || true
 
 status: $(STAMP)
 	$(BIN)/lmdpgn status $(MESH_FLAGS)

@@ -220,7 +220,7 @@ def _cmd_status(a):
 
     with _session(a) as session:
         rows = health_of(session, _cfg(a).prefix, timeout=a.timeout)
-    missing = processes.missing(Path(a.run_dir), [r[1] if isinstance(r, tuple) else r.instance for r in rows])
+    missing = processes.missing(Path(a.run_dir), rows)
     silent = [r for r in rows if isinstance(r, tuple)]
     if a.json:
         print(json.dumps({"services": [r.model_dump(mode="json") if hasattr(r, "model_dump") else
@@ -240,7 +240,8 @@ def _cmd_status(a):
         print(f"{name:<10} {'-':<28} {'-':>9} {'-':>9} {'-':>7}  MISSING: {why}")
     if missing or silent:
         what = [n for n, _ in missing] + [f"{r[0]} ({r[1]})" for r in silent]
-        print(f"lmdpgn: not every service is up: {', '.join(what)}; see `lmdpgn up` (starts what is missing) and "
+        up = "lmdpgn up" + (f" --run-dir {a.run_dir}" if a.run_dir != "run" else "")
+        print(f"lmdpgn: not every service is up: {', '.join(what)}; see `{up}` (starts what is missing) and "
               f"{a.run_dir}/logs/", file=sys.stderr)
         return 1
     return 0
@@ -262,25 +263,32 @@ def _cmd_schema(a):
 
 
 def _cmd_up(a):
+    from pathlib import Path
+
     from services.mesh import processes
     from services.sim.workspaces import check_name
 
     for w in a.workspace or []:
         check_name(w)  # a misspelt name is said now, not by a simulator that exits during start
-    services = None if a.sim_replicas == 1 else \
-        processes.default_services(a.workspace or DEFAULT_WORKSPACES, sim_replicas=a.sim_replicas)
-    started = processes.up(_cfg(a), a.workspace or DEFAULT_WORKSPACES, timeout=a.timeout, services=services)
+    services = processes.default_services(a.workspace or DEFAULT_WORKSPACES, a.data_dir, sim_replicas=a.sim_replicas)
+    try:
+        started = processes.up(_cfg(a), a.workspace or DEFAULT_WORKSPACES, timeout=a.timeout, run_dir=Path(a.run_dir),
+                               services=services)
+    except processes.Conflict as exc:
+        raise UsageError(str(exc)) from None
     print(f"mesh up (started: {', '.join(started)})" if started else
           "mesh up: everything asked for was running already, and every workspace asked for is hosted")
-    print(f"logs in {processes.RUN_DIR}/logs/")
-    return _cmd_status(argparse.Namespace(**{**vars(a), "json": False, "timeout": 2.0, "run_dir": str(processes.RUN_DIR)}))
+    print(f"logs in {a.run_dir}/logs/")
+    return _cmd_status(argparse.Namespace(**{**vars(a), "json": False, "timeout": 2.0}))
 
 
 def _cmd_down(a):
+    from pathlib import Path
+
     from services.mesh import processes
 
-    stopped = processes.down()
-    print(f"stopped: {', '.join(stopped) or 'nothing was running'}")
+    stopped = processes.down(Path(a.run_dir))
+    print(f"stopped: {', '.join(stopped) or f'nothing was running from {a.run_dir}/'}")
     return 0
 
 
@@ -550,20 +558,6 @@ def _cmd_demo(a):
     return demo.main(_cfg(a), demo.options_from_args(a))
 
 
-def _teacher_matches(workspace: str, data_dir: str = "data") -> bool:
-    """A finished teacher exists and was trained on the FPV embedding that is on disk now."""
-    from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
-    from services.teacher.nnql import NNQL, NNQLError
-    from services.teacher.train import teacher_path
-
-    try:
-        _, meta = NNQL.load(teacher_path(data_dir, workspace))
-        fpv = load_artefact(artefact_path(f"{data_dir}/models", workspace, "fpv"), workspace, "fpv")
-    except (NNQLError, ArtefactError):
-        return False
-    return bool(meta.get("finished")) and meta.get("embedding_model") == fpv.meta.get("run_name")
-
-
 def _trainer_args(t: argparse.ArgumentParser) -> None:
     from services.core.configs import add_config_args
     from services.embedding import train_fpv, train_lmd
@@ -609,7 +603,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     s.add_argument("--name", default="mlp", help="student: its name on the mesh, student/{name}/{ws}/act (default mlp)")
     s.add_argument("--temperature", type=_float_range(0, 100), default=None,
                    help="student: how it acts when a request names no temperature: draws with probability proportional "
-                        "to p^(1/T) over the safe actions, argmax at 0 (DESIGN section 7's rule) (default 0.2, 0..100)")
+                        "to p^(1/T) over the safe actions, argmax at 0 (the paper's rule, docs/design.md §7) (default 0.2, 0..100)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_serve)
 
@@ -632,6 +626,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="seconds to wait for every service to be live (default 30, 1..600)")
     s.add_argument("--sim-replicas", type=_int_range(1, 8), default=1, metavar="N",
                    help="simulator processes serving the same workspaces (default 1, 1..8); clients spread episodes over them")
+    s.add_argument("--data-dir", default="data", help="the folder whose models/ and kd/ the services serve (default data)")
+    s.add_argument("--run-dir", default="run", help="pid files and logs/ of this mesh (default run); a second mesh from "
+                   "one checkout takes its own, and its own port (--connect tcp/127.0.0.1:PORT)")
     _mesh_args(s)
     s.set_defaults(fn=_cmd_up)
 
@@ -765,6 +762,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_demo)
 
     s = sub.add_parser("down", allow_abbrev=False, help="stop what `up` started")
+    s.add_argument("--run-dir", default="run", help="the mesh to stop: the pid files `lmdpgn up --run-dir` wrote (default run)")
     s.set_defaults(fn=_cmd_down)
     return p
 

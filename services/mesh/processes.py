@@ -4,6 +4,12 @@ Processes are started in their own process sessions (so that a terminal's Ctrl-C
 reach them), logs go to ``run/logs/<name>.log``, pids to ``run/<name>.pid``. ``up`` returns
 once every service is live on the mesh, or fails within its timeout naming the service and
 its log. ``down`` stops exactly the pids it wrote (SIGTERM, then SIGKILL after a grace period).
+
+A pid file is matched to its instance on the mesh by the pid in the instance's health reply
+(``HealthReply.pid``), not by the instance's name: a student's instance is its name
+(``alive/student/{name}``), a simulator's ``{host}-{pid}`` (issue 18). One run folder holds one
+mesh: ``{run_dir}/mesh`` records its router's endpoints and prefix, so that two meshes run from
+one checkout with two run folders and two ports, and neither is mistaken for the other.
 """
 
 from __future__ import annotations
@@ -16,11 +22,18 @@ import sys
 import time
 from pathlib import Path
 
+from protocol import keys
+from protocol.mesh import HealthRequest
 from services.mesh import table
 from services.mesh.config import MeshConfig, MeshUnreachable, open_session
-from services.mesh.runtime import NoReply, alive
+from services.mesh.runtime import NoReply, RemoteError, alive, ask, host_name
+from services.sim.workspaces import is_file, load_workspace
 
 RUN_DIR = Path("run")
+
+
+class Conflict(Exception):
+    """``up`` refused: the run folder, or the router's port, is another mesh's."""
 
 
 def _spawn(name: str, argv: list[str], run_dir: Path) -> int:
@@ -64,8 +77,10 @@ def default_services(workspaces: list[str], data_dir: str | None = None,
 
 def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: Path = RUN_DIR,
        services: list[tuple[str, str, list[str]]] | None = None) -> list[str]:
-    """Start the router and the services; return the names started. Raise on failure."""
+    """Start the router and the services; return the names started. Raise on failure: Conflict
+    when ``run_dir`` or the router's port is another mesh's (``_claim``, ``_refuse_anothers_mesh``)."""
     run_dir.mkdir(parents=True, exist_ok=True)
+    _claim(run_dir, cfg)
     exe = [sys.executable, "-m", "services.cli"]
     started: list[str] = []
     deadline = time.monotonic() + timeout
@@ -81,11 +96,14 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
     session = None
     try:
         for name, svc, args in plan:
-            pid_file = run_dir / f"{name}.pid"
-            pid = None
-            if not (pid_file.exists() and _running(int(pid_file.read_text()))):
-                if name == "router" and _foreign_router(cfg):
-                    continue  # a router `up` did not start serves the port: join it
+            pid = pid_of(run_dir, name)
+            if pid is not None and _running(pid):
+                pid = None  # started before: any live instance of its service will do
+            else:
+                if name == "router" and _foreign_router(cfg):  # a router `up` did not start serves the port: join it
+                    session = open_session(cfg)
+                    _refuse_anothers_mesh(session, cfg, plan, run_dir)
+                    continue
                 pid = _spawn(name, exe + args, run_dir)
                 started.append(name)
             while session is None:  # the router must accept connections before anything else starts
@@ -94,9 +112,7 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
                 except MeshUnreachable:
                     _check_alive_or_raise(name, run_dir, deadline, timeout)
                     time.sleep(0.05)
-            # a replica's service is live already: wait for this process's own instance ({host}-{pid})
-            while not any(s == svc and (pid is None or name == svc or i.endswith(f"-{pid}"))
-                          for s, i in alive(session, cfg.prefix, timeout=1.0)):
+            while not _is_live(session, cfg.prefix, svc, pid):
                 _check_alive_or_raise(name, run_dir, deadline, timeout)
                 time.sleep(0.05)
         if any(n == "sim" for n, _, _ in plan) and "sim" not in started:  # a running mesh: host what it does not yet
@@ -105,6 +121,68 @@ def up(cfg: MeshConfig, workspaces: list[str], timeout: float = 30.0, run_dir: P
         if session is not None:
             session.close()
     return started
+
+
+def _mesh_line(cfg: MeshConfig) -> str:
+    return f"{','.join(cfg.listen or cfg.connect or [cfg.default_endpoint()])} prefix {keys.prefix(cfg.prefix)}"
+
+
+def _claim(run_dir: Path, cfg: MeshConfig) -> None:
+    """Write this mesh into ``{run_dir}/mesh``; raise Conflict when a process of another mesh,
+    started from this folder, still runs (its pid files would pass for this mesh's)."""
+    mesh_file = run_dir / "mesh"
+    here = _mesh_line(cfg)
+    try:
+        there = mesh_file.read_text().strip()
+    except FileNotFoundError:
+        there = here
+    busy = running(run_dir, sorted(p.stem for p in run_dir.glob("*.pid")))
+    if there != here and busy:
+        raise Conflict(f"{run_dir}/ holds another mesh ({there}), whose {', '.join(busy)} still run: stop it with "
+                       f"`lmdpgn down --run-dir {run_dir}`, or give this mesh ({here}) a run folder of its own with --run-dir")
+    mesh_file.write_text(here + "\n")
+
+
+def _refuse_anothers_mesh(session, cfg: MeshConfig, plan: list[tuple[str, str, list[str]]], run_dir: Path) -> None:
+    """Raise Conflict when the router this ``up`` joined already carries services it would start:
+    they are another mesh's (another run folder's), which a second copy would only duplicate."""
+    live = {s for s, _ in alive(session, cfg.prefix, timeout=1.0)}
+    clash = sorted({svc for name, svc, _ in plan if name != "router" and not running(run_dir, [name])} & live)
+    if clash:
+        raise Conflict(f"the router on {_mesh_line(cfg)} is not this run folder's ({run_dir}/) and already carries "
+                       f"{', '.join(clash)}: that is another mesh; give this one its own port with --connect "
+                       "tcp/127.0.0.1:PORT (or another --prefix), or use that mesh's --run-dir")
+
+
+def is_process(row, pid: int) -> bool:
+    """Whether ``row`` of ``health_of`` (a health reply, or ``(service, instance, reason)`` of an
+    instance whose health did not answer) is process ``pid`` of this host: by the pid its health
+    reply gives, else by an instance named ``{host}-{pid}`` (runtime ``instance_id``)."""
+    own = f"{host_name()}-{pid}"
+    if isinstance(row, tuple):
+        return row[1] == own
+    if row.pid is not None:
+        return row.pid == pid and row.host == host_name()
+    return row.instance == own
+
+
+def _is_live(session, prefix: str | None, service: str, pid: int | None) -> bool:
+    """Whether process ``pid`` is live on the mesh as an instance of ``service`` (with ``pid``
+    None, whether any instance of it is)."""
+    instances = [i for _, i in alive(session, prefix, service=service, timeout=1.0)]
+    if pid is None or f"{host_name()}-{pid}" in instances:
+        return bool(instances)
+    for instance in instances:  # named instances (students) say their pid in their health only
+        if _pid_named(instance):
+            continue  # another process of this host, by its name
+        try:
+            reply = ask(session, keys.HEALTH, HealthRequest(), timeout=1.0, prefix=prefix, service=service,
+                        instance=instance)
+        except (NoReply, RemoteError):
+            continue
+        if is_process(reply, pid):
+            return True
+    return False
 
 
 def _foreign_router(cfg: MeshConfig) -> bool:
@@ -156,25 +234,40 @@ def _host_missing(session, cfg: MeshConfig, workspaces: list[str], exe: list[str
 
 
 def _ws_name(workspace: str) -> str:
-    """The name a simulator hosts a workspace under: its name, or a YAML file's stem."""
-    return Path(workspace).stem if workspace.endswith((".yaml", ".yml")) else workspace
+    """The name a simulator hosts a workspace under: its name, or a YAML file's ``name:`` or stem."""
+    return load_workspace(workspace).name if is_file(workspace) else workspace
 
 
-def missing(run_dir: Path, live_instances: list[str]) -> list[tuple[str, str]]:
-    """``(process name, why)`` of every process whose pid file is in ``run_dir`` and that is not
-    live on the mesh: it exited, or runs without its liveliness token (instances are named
-    ``{host}-{pid}``: services/mesh/runtime.py ``instance_id``)."""
+def missing(run_dir: Path, rows: list) -> list[tuple[str, str]]:
+    """``(process name, why)`` of every process whose pid file is in ``run_dir`` and that no row
+    of ``rows`` (``health_of``) is (``is_process``): it exited, or runs without a liveliness token
+    that answers as it. Instances on the mesh that no pid file names are no concern of this: a
+    foreign student, another person's simulator.
+
+    A frozen process keeps its token for about 10 s, and a named one (a student) is then known
+    only by its service: a running process whose service (its process name up to the first
+    '-': ``sim-2`` is a ``sim``) has a row that does not answer is left to that row, not named twice.
+    """
+    silent = {r[0] for r in rows if isinstance(r, tuple) and not _pid_named(r[1])}
     out = []
     for pid_file in sorted(run_dir.glob("*.pid")):
         name, pid = pid_file.stem, pid_of(run_dir, pid_file.stem)
         if pid is None:
             continue
-        if any(i.endswith(f"-{pid}") for i in live_instances):
+        if any(is_process(r, pid) for r in rows):
+            continue
+        alive_here = _running(pid)
+        if alive_here and name.split("-")[0] in silent:
             continue
         log_path = run_dir / "logs" / f"{name}.log"
-        why = "runs but is not on the mesh (frozen, or lost its router?)" if _running(pid) else "exited"
+        why = "runs but is not on the mesh (frozen, or lost its router?)" if alive_here else "exited"
         out.append((name, f"pid {pid} {why}; see {log_path}"))
     return out
+
+
+def _pid_named(instance: str) -> bool:
+    """Whether ``instance`` is the ``{host}-{pid}`` of a process of this host (runtime ``instance_id``)."""
+    return re.fullmatch(rf"{re.escape(host_name())}-\d+", instance) is not None
 
 
 def _check_alive_or_raise(name: str, run_dir: Path, deadline: float, timeout: float) -> None:
@@ -219,4 +312,6 @@ def down(run_dir: Path = RUN_DIR, grace_s: float = 10.0, names: list[str] | None
                 os.kill(pid, signal.SIGKILL)
             stopped.append(pid_file.stem)
         pid_file.unlink(missing_ok=True)
+    if names is None:
+        (run_dir / "mesh").unlink(missing_ok=True)
     return stopped

@@ -71,10 +71,14 @@ class NoReply(TimeoutError):
         self.reason = reason
 
 
+def host_name() -> str:
+    """This host's name as it goes into a key (``instance_id``) and into ``HealthReply.host``."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+
+
 def instance_id() -> str:
     """A per-process instance name usable inside a key: host and pid."""
-    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
-    return f"{host}-{os.getpid()}"
+    return f"{host_name()}-{os.getpid()}"
 
 
 def _serve_hint(key: str) -> str:
@@ -89,7 +93,7 @@ def _serve_hint(key: str) -> str:
 
 
 TIMEOUT_PAYLOAD = b"Timeout"
-"""What Zenoh sends as an error reply when a query's time runs out (DESIGN section 10)."""
+"""What Zenoh sends as an error reply when a query's time runs out (docs/design.md §10)."""
 
 
 def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type[R], timeout: float = 10.0) -> R:
@@ -268,7 +272,7 @@ class Service:
             requests, errors = self.requests, self.errors
         return HealthReply(service=self.service, instance=self.instance, version=__version__,
                            uptime_s=time.monotonic() - self.started, workspaces=list(self.workspaces),
-                           requests=requests, errors=errors, endpoints=list(self._endpoints))
+                           requests=requests, errors=errors, endpoints=list(self._endpoints), host=host_name(), pid=os.getpid())
 
     def publisher(self, key_expr: str) -> zenoh.Publisher:
         pub = self.session.declare_publisher(key_expr)
