@@ -18,6 +18,10 @@ evaluate/report.py) and stops every service it started, also on Ctrl-C or SIGTER
   atomically, so a stage cut short by Ctrl-C leaves the last finished one in place.
 - A profile's artefacts live in its own data folder (``data``, ``data/quick``, ``data/paper``):
   the quick profile never overwrites the default's models.
+- ``--workspace FILE.yaml`` (a map of one's own, docs/own_map.md) is checked before anything
+  starts and then goes by the file's stem, as a shipped workspace by its name: the simulator hosts
+  the file, the other services learn the map from it, and the artefacts are
+  ``models/<stem>/``, ``kd/<stem>/``.
 - The demo refuses to start when a process of its plan already runs from its run folder (a
   ``make up`` mesh there serves another data folder): ``make down`` first, or give it its own
   ``--run-dir``, ``--connect`` and ``--prefix``.
@@ -35,6 +39,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from services.core.configs import whole_number
 
 log = logging.getLogger("lmdpgn.demo")
 
@@ -71,8 +77,13 @@ class Profile:
     """further flags of ``lmdpgn train teacher``"""
     distill_episodes: int = 1024
     """episodes the transfer module rolls out (``lmdpgn distill --episodes``)"""
-    student_args: tuple[str, ...] = ()
-    """further flags of ``lmdpgn train student``"""
+    student_overrides: tuple[tuple[str, object], ...] = ()
+    """fields of the student's training config (services/student/train.py Config) the profile sets"""
+    student_candidates: int = 3
+    """student seeds trained per workspace; the one with the highest success on the selection starts
+    is served (services/student/selection.py)"""
+    selection_episodes: int = 200
+    """episodes on the selection starts (training starts, never a test seed) per student seed"""
     invariance_places: int = 200
     """places of the invariance measurement of the local map descriptor (0: skip it)"""
     wants_gpu: bool = False
@@ -88,7 +99,8 @@ PROFILES: dict[str, Profile] = {
         workspaces=("apartment",), test_episodes=50, data_dir="data/quick",
         embedding_args=("--fpv-epochs", "1", "--fpv-per-class", "2", "--fpv-val-per-class", "1",
                         "--lmd-epochs", "3", "--lmd-per-class", "40", "--lmd-val-per-class", "4"),
-        teacher_args=("--episodes", "1024"), distill_episodes=128, student_args=("--epochs", "3"), invariance_places=0),
+        teacher_args=("--episodes", "1024"), distill_episodes=128, student_overrides=(("epochs", 3),), student_candidates=2,
+        selection_episodes=20, invariance_places=0),
     "paper": Profile(
         "paper", "the paper's setting: VGG16 on 224 x 224 first-person images, more episodes (hours without a GPU)",
         workspaces=("apartment", "office", "house"), test_episodes=500, data_dir="data/paper", fpv_backbone="vgg16",
@@ -106,7 +118,9 @@ class Options:
     episodes: int = 0
     """test episodes; 0: the profile's"""
     seed: int = 0
-    """seed of the test episodes (the training seeds are the trainers' defaults)"""
+    """seed of the test episodes"""
+    train_seed: int = 0
+    """seed of every trainer: classifiers, teacher, transfer module and the student seeds (S * 100 + i)"""
     data_dir: str = ""
     """default: the profile's"""
     run_dir: str = "run"
@@ -128,13 +142,19 @@ class Options:
         self.data_dir = self.data_dir or self.profile.data_dir
 
 
+_seed = whole_number(0, 2**63 - 1)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``demo`` subcommand's flags (the mesh flags are the CLI's)."""
     p.add_argument("--profile", choices=sorted(PROFILES), default="default",
                    help="; ".join(f"{name}: {prof.about}" for name, prof in PROFILES.items()))
     p.add_argument("--workspace", nargs="+", help="workspaces to train and score (default: the profile's)")
     p.add_argument("--episodes", type=int, default=0, help="test episodes per planner (default: the profile's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the test episodes (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the test episodes (default 0)")
+    p.add_argument("--train-seed", type=_seed, default=0, metavar="S",
+                   help="seed of every trainer (classifiers, teacher, transfer module; student seeds S*100+i), so that one "
+                        "command varies them all (default 0); give each seed its own --data-dir")
     p.add_argument("--planner", nargs="+", default=[], metavar="P", help="more planners to score, e.g. student:NAME of a "
                    "foreign student already on the mesh")
     p.add_argument("--data-dir", help="models, data sets and training runs (default: the profile's, data or data/PROFILE)")
@@ -145,6 +165,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(a: argparse.Namespace) -> Options:
     return Options(profile=PROFILES[a.profile], workspaces=tuple(a.workspace or ()), episodes=a.episodes, seed=a.seed,
+                   train_seed=a.train_seed,
                    data_dir=a.data_dir or "", run_dir=a.run_dir, runs_dir=a.runs_dir, planners=tuple(a.planner),
                    keep=a.keep, verbose=bool(getattr(a, "verbose", False)))
 
@@ -260,9 +281,10 @@ def _newer(a: Path, b: Path) -> bool:
     return a.stat().st_mtime_ns >= b.stat().st_mtime_ns
 
 
-def embedding_matches(profile: Profile, ws: Workspace) -> bool:
-    """Both classifiers load, the first-person one of the profile's backbone and image size, the
-    local-map one with the trainer's frame bins (an LMD of another layout is retrained)."""
+def embedding_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> bool:
+    """Both classifiers load, were trained with ``train_seed``, the first-person one of the profile's
+    backbone and image size, the local-map one with the trainer's frame bins (an LMD of another
+    layout is retrained)."""
     from services.embedding import train_lmd
     from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
 
@@ -272,7 +294,22 @@ def embedding_matches(profile: Profile, ws: Workspace) -> bool:
     except (ArtefactError, FileNotFoundError, OSError):
         return False
     return (fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
-            and int(lmd.meta.get("frame_bins", 1)) == train_lmd.Config().frame_bins)
+            and int(lmd.meta.get("frame_bins", 1)) == train_lmd.Config().frame_bins
+            and fpv.meta.get("seed", 0) == train_seed and lmd.meta.get("seed", 0) == train_seed)
+
+
+def teacher_matches(ws: Workspace, train_seed: int = 0) -> bool:
+    """A finished teacher exists, was trained with ``train_seed`` and on the FPV embedding on disk now."""
+    from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+    from services.teacher.nnql import NNQL, NNQLError
+
+    try:
+        _, meta = NNQL.load(ws.teacher)
+        fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
+    except (NNQLError, ArtefactError, FileNotFoundError, OSError):
+        return False
+    return (bool(meta.get("finished")) and meta.get("embedding_model") == fpv.meta.get("run_name")
+            and meta.get("config", {}).get("seed", 0) == train_seed)
 
 
 def lmd_run(ws: Workspace) -> str | None:
@@ -294,9 +331,9 @@ def teacher_run(ws: Workspace) -> str | None:
         return None
 
 
-def kd_state(profile: Profile, ws: Workspace) -> str:
-    """``missing``, ``stale`` (older than its teacher, or its descriptors made by another LMD
-    classifier than the one on disk), ``short`` (fewer episodes than the profile's: ``lmdpgn
+def kd_state(profile: Profile, ws: Workspace, train_seed: int = 0) -> str:
+    """``missing``, ``stale`` (older than its teacher, collected with another seed, or its
+    descriptors made by another LMD classifier than the one on disk), ``short`` (fewer episodes than the profile's: ``lmdpgn
     distill`` goes on with it) or ``fresh``."""
     from services.distill.store import KdStore, StoreError
 
@@ -309,33 +346,77 @@ def kd_state(profile: Profile, ws: Workspace) -> str:
         episodes = int(meta.get("episodes", 0))
     except (StoreError, OSError, ValueError):
         return "stale"
-    if meta.get("lmd_model") != lmd_run(ws):
+    if meta.get("lmd_model") != lmd_run(ws) or meta.get("seed", 0) != train_seed:
         return "stale"
     return "fresh" if episodes >= profile.distill_episodes else "short"
 
 
 def student_run(ws: Workspace) -> str | None:
-    """The run name of a student that loads and is newer than its data set, else None."""
+    """The run name of a student that loads, is newer than its data set and is the one its
+    selection record chose (a file left by an interrupted choice is not), else None."""
+    from services.student import selection
     from services.student.train import StudentError, load_student
 
     if not (ws.student.is_file() and ws.samples.is_file() and _newer(ws.student, ws.samples)):
         return None
     try:
-        return load_student(ws.student, ws.name)[1].get("run_name") or "?"
+        run = load_student(ws.student, ws.name)[1].get("run_name")
     except (StudentError, OSError):
         return None
+    return run if run and run == selection.chosen_run(ws.student) else None
 
 
-def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: Stages) -> None:
+def choose_student(profile: Profile, ws: Workspace, session, cfg, train_seed: int) -> tuple[list, object]:
+    """Train the profile's student seeds on the workspace's data set, drive each through
+    ``eval/{ws}/score`` on the selection starts (never a test seed), serve the best: (tried, chosen).
+
+    Each seed's weights are kept as ``student-mlp.seed-{seed}.pt``; the chosen one is copied to
+    ``student-mlp.pt`` (the student service reloads it) and the choice written beside it.
+    """
+    import dataclasses
+
+    from protocol import keys
+    from protocol.evaluate import ScoreRequest
+    from services.core.seeds import selection_seed
+    from services.mesh.runtime import ask
+    from services.student import jobs as student_jobs
+    from services.student import selection
+    from services.student import train as student_train
+
+    data = student_jobs.fetch_dataset(session, ws.name, merged=True, prefix=cfg.prefix)
+    meta = {"dataset": {"merged": True, "samples": len(data["ids"]), "raw_samples": int(data["merged"].sum())}}
+    starts = selection_seed(train_seed)
+    tried = []
+    for seed in selection.candidate_seeds(train_seed, profile.student_candidates):
+        config = dataclasses.replace(student_train.Config(workspace=ws.name, name="mlp", seed=seed, data_dir=ws.data_dir),
+                                     **dict(profile.student_overrides))
+        result = student_train.train(config, data["lmd"], data["target"], data["safe"], meta=meta)
+        kept = selection.copy_atomic(ws.student, selection.candidate_path(ws.student, seed))
+        run = Path(result["run_dir"]).name
+        reply = ask(session, keys.EVAL_SCORE, ScoreRequest(planner="student:mlp", episodes=profile.selection_episodes,
+                                                           seed=starts, step_limit=TEST_STEP_LIMIT, fpv_size=profile.fpv_size),
+                    timeout=3600.0, prefix=cfg.prefix, workspace=ws.name)
+        tried.append(selection.Candidate(seed=seed, run_name=run, success_rate=reply.success_rate, spl=reply.spl,
+                                         path=str(kept)))
+        log.info("student seed %d of %s: success %.3f, SPL %.3f on %d selection starts (seed %d)", seed, ws.name,
+                 reply.success_rate, reply.spl, profile.selection_episodes, starts)
+    chosen = selection.best(tried)
+    if chosen is not tried[-1]:
+        selection.copy_atomic(chosen.path, ws.student)
+    selection.write_record(ws.student, tried, chosen, starts, profile.selection_episodes)
+    return tried, chosen
+
+
+def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: Stages, session, cfg,
+                    train_seed: int = 0) -> None:
     """Embedding, invariance, teacher, data set, student of one workspace: reused or (re)trained."""
-    from services import cli
-
     common = ["--workspace", ws.name, "--data-dir", ws.data_dir, "--json", *mesh]
+    seed = str(train_seed)
     with stages.stage(f"{ws.name}: embedding") as say:
-        if embedding_matches(profile, ws):
+        if embedding_matches(profile, ws, train_seed):
             say(f"reused {ws.path('models', ws.name)}/{{fpv,lmd}}.pt")
         else:
-            r = lmdpgn(["train", "embedding", *common, "--fpv-backbone", profile.fpv_backbone,
+            r = lmdpgn(["train", "embedding", *common, "--fpv-seed", seed, "--lmd-seed", seed, "--fpv-backbone", profile.fpv_backbone,
                         "--fpv-image-size", str(profile.fpv_size), *profile.embedding_args])
             say(f"trained: FPV top-1 {r.get('fpv_top1', float('nan')):.3f} (cell {r.get('fpv_cell_top1', float('nan')):.3f}), "
                 f"LMD top-1 {r.get('lmd_top1', float('nan')):.3f}")
@@ -344,15 +425,14 @@ def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: St
             r = lmdpgn(["embed", "invariance", "--workspace", ws.name, "--places", str(profile.invariance_places), "--json", *mesh])
             say(f"phi agrees across 12 headings at {100 * r.get('agree_rate', float('nan')):.1f}% of {r.get('places')} places")
     with stages.stage(f"{ws.name}: teacher") as say:
-        meta_ok = cli._teacher_matches(ws.name, ws.data_dir)
-        if meta_ok:
+        if teacher_matches(ws, train_seed):
             say(f"reused {ws.teacher} (trained on the classifier on disk)")
         else:
-            r = lmdpgn(["train", "teacher", *common, "--fpv-size", str(profile.fpv_size), *profile.teacher_args])
+            r = lmdpgn(["train", "teacher", *common, "--seed", seed, "--fpv-size", str(profile.fpv_size), *profile.teacher_args])
             say(f"trained: {r.get('episodes')} episodes, {r.get('centres')} centres")
         ws.curve(teacher_run(ws))
     with stages.stage(f"{ws.name}: distill") as say:
-        state = kd_state(profile, ws)
+        state = kd_state(profile, ws, train_seed)
         if state == "fresh":
             say(f"reused {ws.samples}")
         else:
@@ -360,7 +440,8 @@ def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: St
                 aside = ws.samples.with_name(f"samples.stale-{int(time.time())}.npz")
                 ws.samples.rename(aside)
                 log.info("the data set of %s is older than its teacher or its LMD classifier: moved to %s", ws.name, aside)
-            r = lmdpgn(["distill", *common, "--episodes", str(profile.distill_episodes), "--fpv-size", str(profile.fpv_size)])
+            r = lmdpgn(["distill", *common, "--seed", seed, "--episodes", str(profile.distill_episodes),
+                        "--fpv-size", str(profile.fpv_size)])
             say(f"{r.get('raw_samples')} samples ({r.get('merged_samples')} merged) from {r.get('episodes')} episodes"
                 + (" (the stale one moved aside)" if state == "stale" else ""))
     with stages.stage(f"{ws.name}: student") as say:
@@ -368,9 +449,11 @@ def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: St
         if run:
             say(f"reused {ws.student}")
         else:
-            r = lmdpgn(["train", "student", *common, "--name", "mlp", *profile.student_args])
-            run = Path(r.get("run_dir", "")).name or None
-            say(f"trained on {r.get('samples')} samples: held-out agreement with the teacher {100 * r.get('val_agreement', 0):.1f}%")
+            tried, chosen = choose_student(profile, ws, session, cfg, train_seed)
+            run = chosen.run_name
+            rates = " / ".join(f"{100 * c.success_rate:.1f}" for c in tried)
+            say(f"seed {chosen.seed} of {', '.join(str(c.seed) for c in tried)} chosen by success on "
+                f"{profile.selection_episodes} training starts ({rates}%)")
         ws.curve(run)
 
 
@@ -419,6 +502,12 @@ def _gpu_line(profile: Profile) -> str | None:
     return "no GPU: the paper profile trains VGG16 on 224 x 224 images on the CPU, which takes many hours; going on"
 
 
+def _named(given, names) -> str:
+    """``small_house (tests/data/workspaces/small_house.yaml), apartment``: each workspace by the
+    name it is trained and reported under, with the file it came from."""
+    return ", ".join(n if n == str(g) else f"{n} ({g})" for g, n in zip(given, names))
+
+
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
@@ -428,9 +517,11 @@ def main(cfg, opts: Options) -> int:
     from services.mesh import processes
     from services.mesh.config import open_session
     from services.mesh.runtime import NoReply, RemoteError
+    from services.sim.workspaces import hosted_names
 
     profile = opts.profile
     run_dir = Path(opts.run_dir)
+    ws_names = hosted_names(list(opts.workspaces))  # a bad workspace file: one sentence (exit 2), before anything starts
     handler = _logging(run_dir, opts.verbose)
     plan = processes.default_services(list(opts.workspaces), opts.data_dir)
     names = ["router"] + [n for n, _, _ in plan]
@@ -439,9 +530,13 @@ def main(cfg, opts: Options) -> int:
         print(f"lmdpgn demo: {', '.join(busy)} already run from {run_dir}/ (perhaps `make up`, serving another data folder): "
               "stop them with `make down`, or give the demo its own --run-dir, --connect and --prefix", file=sys.stderr)
         return 2
-    print(f"demo, profile {profile.name}: {profile.about}", flush=True)
-    print(f"workspaces {' '.join(opts.workspaces)}; data in {opts.data_dir}/; reports in {opts.runs_dir}/; "
-          f"logs in {run_dir}/logs/", flush=True)
+    if tuple(opts.workspaces) == profile.workspaces:
+        print(f"demo, profile {profile.name}: {profile.about}", flush=True)
+        where = f"workspaces {' '.join(ws_names)}; "
+    else:  # the profile's line names its own workspaces
+        print(f"demo, profile {profile.name}: workspaces {_named(opts.workspaces, ws_names)}", flush=True)
+        where = ""
+    print(f"{where}data in {opts.data_dir}/; reports in {opts.runs_dir}/; logs in {run_dir}/logs/", flush=True)
     stages = Stages()
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     # a process started in the background by a non-interactive shell inherits SIGINT ignored, and Python
@@ -457,12 +552,12 @@ def main(cfg, opts: Options) -> int:
             processes.up(cfg, list(opts.workspaces), timeout=opts.start_timeout_s, run_dir=run_dir, services=plan)
             say(", ".join(names))
         mesh = _mesh_argv(cfg)
-        spaces = [Workspace(w, opts.data_dir) for w in opts.workspaces]
-        for ws in spaces:
-            train_workspace(profile, ws, mesh, stages)
+        spaces = [Workspace(w, opts.data_dir) for w in ws_names]
         entries, trajectories, maps = [], {}, {}
         session = open_session(cfg)
         try:
+            for ws in spaces:
+                train_workspace(profile, ws, mesh, stages, session, cfg, opts.train_seed)
             from protocol import keys
             from protocol.sim import InfoRequest
             from services.evaluate.pictures import MapView
@@ -488,7 +583,7 @@ def main(cfg, opts: Options) -> int:
         with stages.stage("report") as say:
             out = report.write_report(opts.runs_dir, entries, maps=maps, trajectories=trajectories,
                                       curves=[c for ws in spaces for c in ws.curves], stages=stages.done,
-                                      about={"profile": profile.name, "seed": opts.seed, "episodes": opts.episodes,
+                                      about={"profile": profile.name, "seed": opts.seed, "train_seed": opts.train_seed, "episodes": opts.episodes,
                                              "step_limit": TEST_STEP_LIMIT, "data_dir": opts.data_dir})
             say(f"{out / 'report.md'} ({Path(opts.runs_dir) / 'latest'} links it)")
         print("\n" + report.table_i_markdown(entries), flush=True)

@@ -1,4 +1,4 @@
-"""Episodes of point-goal navigation, without any transport (DESIGN section 1).
+"""Episodes of point-goal navigation, without any transport (docs/design.md §1).
 
 Spec sheet
 ----------
@@ -78,7 +78,7 @@ class StepResult(NamedTuple):
     path_length_m: float
     collisions: int
     safe: tuple[bool, ...]
-    """The 13-action safe mask at the new pose (part of every observation, DESIGN 1)."""
+    """The 13-action safe mask at the new pose (part of every observation, docs/design.md §1)."""
 
 
 @dataclass

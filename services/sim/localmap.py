@@ -1,4 +1,4 @@
-"""Egocentric bird's-eye local maps (the TPV observation, DESIGN section 2).
+"""Egocentric bird's-eye local maps (the TPV observation, docs/design.md §2).
 
 Frame
 -----
@@ -34,7 +34,7 @@ chosen is up to float32 rounding (speckle along walls); generic poses do not hav
 Measured (benchmarks/bench_render.py, apartment, batch 64, one core): about 70 us per 51x51 map,
 of which the 23,040 visibility rays are about 50 us.
 
-Noise (``LocalMapNoise``, DESIGN section 2): the whole map, visibility included, is rendered from
+Noise (``LocalMapNoise``, docs/design.md §2): the whole map, visibility included, is rendered from
 a jittered pose, then known pixels drop to unknown independently.
 """
 

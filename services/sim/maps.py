@@ -163,7 +163,7 @@ def read_map_yaml(path: str | os.PathLike) -> MapSpec:
     if not isinstance(doc["image"], str) or not doc["image"]:
         raise MapError(f"{shown(path)}: image must be the image file's name, got {doc['image']!r}")
     negate = doc.get("negate", 0)
-    if negate not in (0, 1) or isinstance(negate, float):
+    if isinstance(negate, (bool, float)) or negate not in (0, 1):  # as ROS reads it: an int, not true/false
         raise MapError(f"{shown(path)}: negate must be 0 or 1, got {negate!r}")
     spec = MapSpec(
         image=os.path.join(os.path.dirname(os.path.abspath(path)), doc["image"]),
@@ -292,7 +292,7 @@ def crop(occ: np.ndarray, origin: tuple[float, float], box, res: float = RESOLUT
     """
     x0, y0, x1, y1 = (float(v) for v in box)
     if not (x1 > x0 and y1 > y0):
-        raise MapError(f"crop box {box!r} must have x_max > x_min and y_max > y_min")
+        raise MapError(f"crop {[x0, y0, x1, y1]} must be [x_min, y_min, x_max, y_max] with x_max > x_min and y_max > y_min")
     ox, oy = origin
     h, w = occ.shape
     eps = 1e-6  # a centre on the box's edge is inside, whatever the float rounding
@@ -301,7 +301,8 @@ def crop(occ: np.ndarray, origin: tuple[float, float], box, res: float = RESOLUT
     r0 = max(0, int(math.ceil((y0 - oy) / res - 0.5 - eps)))
     r1 = min(h, int(math.floor((y1 - oy) / res - 0.5 + eps)) + 1)
     if c1 <= c0 or r1 <= r0:
-        raise MapError(f"crop box {box!r} does not overlap the map")
+        raise MapError(f"crop {[x0, y0, x1, y1]} does not overlap the map, which spans x {ox:.2f}..{ox + w * res:.2f} m "
+                       f"and y {oy:.2f}..{oy + h * res:.2f} m")
     return occ[r0:r1, c0:c1].copy(), (ox + c0 * res, oy + r0 * res)
 
 
@@ -632,6 +633,26 @@ def load_map(
         meta={"origin_yaw_rad": spec.origin[2], "map_resolution_m": spec.resolution, "sealed_cells": sealed,
               **colours.meta},
     )
-    if point_clearance_m(ws, *ws.goal) <= 0.0:
-        raise MapError(f"{ws.name}: goal {ws.goal} is not in the kept free space")
+    goal_problem = _goal_problem(ws, cropped=crop_box is not None)
+    if goal_problem:
+        raise MapError(goal_problem)
     return ws
+
+
+def _goal_problem(ws: Workspace, cropped: bool) -> str | None:
+    """Why ``ws.goal`` (world metres) cannot be the goal: outside the grid, in a wall, in unknown
+    space or in free space the robot cannot reach; None when it lies in the kept free space."""
+    gx, gy = ws.goal
+    (x0, y0), (h, w) = ws.origin, ws.shape
+    x1, y1 = x0 + w * ws.resolution, y0 + h * ws.resolution
+    goal = [round(gx, 3), round(gy, 3)]
+    if not (x0 <= gx < x1 and y0 <= gy < y1):
+        return (f"goal {goal} lies outside the map{' as cropped' if cropped else ''}, which spans "
+                f"x {x0:.2f}..{x1:.2f} m and y {y0:.2f}..{y1:.2f} m")
+    cell = ws.occupancy[int((gy - y0) // ws.resolution), int((gx - x0) // ws.resolution)]
+    if cell == OCCUPIED:
+        return f"goal {goal} is in a wall (an occupied cell of the map)"
+    if cell != FREE or point_clearance_m(ws, gx, gy) <= 0.0:
+        return (f"goal {goal} is not in the free space the robot can reach (unknown space, a speck or a room "
+                "sealed off by walls)")
+    return None

@@ -2,7 +2,7 @@
 
 Both are off unless a noise object is passed (``noise=None`` renders exactly). Every draw comes
 from the ``numpy.random.Generator`` the caller passes, so the same seed gives the same noisy
-observations (DESIGN section 2; STYLE: one seeded generator passed down).
+observations (docs/design.md §2; STYLE: one seeded generator passed down).
 """
 
 from __future__ import annotations

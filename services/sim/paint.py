@@ -26,7 +26,7 @@ Real buildings repeat themselves: floors, paints, ceilings, frames, posters come
 palettes (6 floors, 6 paints, 3 ceilings, ...) shared across rooms, so several rooms carry the
 same floor or the same paint; neighbouring rooms are given different ones where the palette
 allows (greedy colouring in a seeded random order), so rooms still differ in hue for the
-local-map descriptor (DESIGN section 4) and the image classifier. Nothing depends on world
+local-map descriptor (docs/design.md §4) and the image classifier. Nothing depends on world
 coordinates except through the walls' own geometry (panel phase and period are drawn per room,
 posters at random wall cells), so neither the 10 x 5 place-class grid nor the goal is encoded.
 Every draw comes from the one ``numpy.random.Generator`` passed in.

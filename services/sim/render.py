@@ -1,4 +1,4 @@
-"""First-person-view (FPV) images by ray casting the occupancy grid (DESIGN section 2).
+"""First-person-view (FPV) images by ray casting the occupancy grid (docs/design.md §2).
 
 Camera
 ------
@@ -78,7 +78,7 @@ FLOOR_TILE_CELLS = 5
 FLOOR_TILE_SHADE = 0.92
 """Brightness of alternate floor tiles."""
 MIN_SIZE, MAX_SIZE = 16, 512
-"""Image sizes accepted (DESIGN asks for 32..224)."""
+"""Image sizes the renderer accepts (the wire takes 16..224: docs/design.md §2)."""
 
 CHUNK_PIXELS = 1 << 16
 """Pixels filled per chunk of poses (intermediates stay in cache; measured on this machine)."""

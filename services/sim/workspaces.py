@@ -2,6 +2,8 @@
 
 - ``list_workspaces()`` -> ``[(name, "builtin" | "map"), ...]``: built-ins first, in rising size
   (apartment, office, house), then the shipped maps (``services/sim/workspaces/*.yaml``) by name.
+- ``hosted_names(names_or_paths)``: the names they go by (a file: its stem), every file loaded
+  and checked, as the demo does before it starts anything.
 - ``load_workspace(name_or_path)``: a built-in name, a shipped workspace name, or a path to a
   workspace yaml. Loads are cached per name (per resolved path for files), so every caller in a
   process shares one object: its arrays are made READ-ONLY to keep the cache honest (copy one
@@ -51,6 +53,20 @@ def _numbers(doc: dict, key: str, n: int, path) -> tuple[float, ...]:
     if not ok:
         raise WorkspaceError(f"workspace file {maps.shown(path)}: {key} must be {n} finite numbers, got {value!r}")
     return tuple(float(v) for v in value)
+
+
+def _checked_name(value, from_field: bool, shown_path: str) -> str:
+    """The workspace's name (its ``name:``, else the file's stem) if it can go into a key and a
+    file name (``sim/{ws}/info``, ``models/{ws}/fpv.pt``), else WorkspaceError naming where it
+    came from: a simulator could not host it under any other."""
+    from protocol import keys
+
+    where = "its name:" if from_field else "its file name's stem"
+    try:
+        return keys.check_param("workspace", value)
+    except ValueError:
+        raise WorkspaceError(f"workspace file {shown_path}: {where} {value!r} cannot name a workspace: use 1-64 letters, "
+                             "digits, '_', '.' or '-' (no spaces)") from None
 
 
 def check_starts(ws: Workspace, path=None) -> None:
@@ -114,10 +130,11 @@ def load_workspace_file(path: str | os.PathLike) -> Workspace:
         raise WorkspaceError(f"workspace file {name}: rooms must map segment_rooms settings to positive numbers, got {rooms!r}")
     if not isinstance(doc["map"], str) or not doc["map"]:
         raise WorkspaceError(f"workspace file {name}: map must be the path of a ROS map yaml, got {doc['map']!r}")
+    ws_name = _checked_name(doc.get("name", path.stem), "name" in doc, name)
     try:
         ws = maps.load_map(
             path.parent / doc["map"],
-            name=str(doc.get("name", path.stem)),
+            name=ws_name,
             crop_box=crop,
             goal=goal,  # type: ignore[arg-type]
             start_distance=(dmin, dmax),
@@ -185,6 +202,35 @@ def check_name(name_or_path: str) -> None:
         return
     raise WorkspaceError(f"unknown workspace {key!r}{_did_you_mean(key)}; known workspaces: {', '.join(known_names())} "
                          "(or the path of a workspace .yaml)")
+
+
+def is_file(name_or_path: str) -> bool:
+    """Does ``name_or_path`` name a workspace YAML file rather than a built-in or shipped workspace?"""
+    key = str(name_or_path)
+    return key.endswith((".yaml", ".yml")) and not (key in generate.BUILTINS or key in _shipped())
+
+
+def hosted_names(workspaces: list[str]) -> list[str]:
+    """The name each of ``workspaces`` (names, or workspace YAML files) is hosted, trained and
+    reported under, in order, checked before anything starts: a name must be known; a file is
+    loaded (whatever is wrong in it or in its map is one sentence) and goes by its stem (or its
+    ``name:``), which must not be a built-in or shipped workspace's name unless it is that
+    shipped file (their models would be taken for its own), nor the name of another workspace
+    given. Raises ``WorkspaceError``."""
+    names: dict[str, str] = {}
+    for given in workspaces:
+        check_name(given)
+        name = load_workspace(given).name if is_file(given) else str(given)
+        if is_file(given) and name in known_names() and Path(given).resolve() != (WORKSPACE_DIR / f"{name}.yaml").resolve():
+            raise WorkspaceError(f"workspace file {given} would be named {name!r}, the name of a built-in or shipped "
+                                 "workspace whose models it would share: rename the file")
+        if name in names and names[name] == str(given):
+            raise WorkspaceError(f"workspace {given} is given twice")
+        if name in names:
+            raise WorkspaceError(f"workspaces {names[name]} and {given} would both be named {name!r} (a workspace file "
+                                 "goes by its stem): rename one of them")
+        names[name] = str(given)
+    return list(names)
 
 
 def summary() -> list[dict]:

@@ -1,108 +1,22 @@
 """The demo's quick profile end to end, as a person runs it (``lmdpgn demo --profile quick``), on its
-own free port, key prefix, data, run and report folders under tmp_path (the working directory is
-tmp_path too, so that the services' geodesic cache stays there): the real router and every service
-of the table as background processes, the real trainers with tiny budgets, scoring through
-``eval/{ws}/score``, the report. About 80 s on this 2-core machine while other work shares it.
-
-Bounded: the demo gets ``DEMO_TIMEOUT_S``; past it, it is sent SIGTERM (it stops its services), then
-SIGKILL, and whatever its pid files still name is killed, so that no service outlives the test.
+own free port, key prefix, data, run and report folders under tmp_path (tests/smoke/demo_run.py):
+the real router and every service of the table as background processes, the real trainers with
+tiny budgets, scoring through ``eval/{ws}/score``, the report. About 80 s on this 2-core machine
+while other work shares it.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import re
 import signal
-import subprocess
-import sys
-import threading
-import time
-from pathlib import Path
 
 import pytest
 
 from services.evaluate.episodes import JSON_FIELDS
-from tests.conftest import free_port
+from tests.smoke.demo_run import PLANNERS
 
 DEMO_TIMEOUT_S = 600
-PLANNERS = {"random", "teacher", "student:mlp", "oracle"}
 WS = "apartment"
-
-
-class Demo:
-    """``lmdpgn demo --profile quick`` in a child process, its stdout collected line by line."""
-
-    def __init__(self, root: Path):
-        self.root = root
-        port = free_port()
-        argv = [sys.executable, "-m", "services.cli", "demo", "--profile", "quick", "--connect", f"tcp/127.0.0.1:{port}",
-                "--prefix", f"smoke{port}", "--data-dir", str(root / "data"), "--run-dir", str(root / "run"),
-                "--runs-dir", str(root / "runs")]
-        env = {k: v for k, v in os.environ.items() if not k.startswith("LMDPGN_")}
-        self.proc = subprocess.Popen(argv, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self.seen = threading.Condition()
-        self._stderr: list[str] = []
-        threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True).start()
-        threading.Thread(target=self._read, args=(self.proc.stderr, self._stderr), daemon=True).start()
-
-    def _read(self, stream, into: list[str]) -> None:
-        for line in stream:
-            with self.seen:
-                into.append(line.rstrip("\n"))
-                self.seen.notify_all()
-
-    def wait_line(self, needle: str, timeout: float) -> bool:
-        with self.seen:
-            return self.seen.wait_for(lambda: any(needle in ln for ln in self.lines) or self.proc.poll() is not None, timeout)
-
-    def wait(self, timeout: float) -> int:
-        try:
-            return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.send_signal(signal.SIGTERM)  # the demo stops its services on SIGTERM
-            try:
-                self.proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-            raise
-
-    @property
-    def output(self) -> str:
-        time.sleep(0.2)  # let the readers drain
-        return "\n".join(self.lines) + "\n--- stderr ---\n" + "\n".join(self._stderr[-40:])
-
-    def leftovers(self) -> list[tuple[str, int]]:
-        """(name, pid) of every pid file left in the run folder whose process lives."""
-        out = []
-        for pid_file in (self.root / "run").glob("*.pid"):
-            pid = int(pid_file.read_text())
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                continue
-            out.append((pid_file.stem, pid))
-        return out
-
-    def kill_leftovers(self) -> None:
-        for _, pid in self.leftovers():
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-
-
-@pytest.fixture
-def demo(tmp_path):
-    started = []
-    yield lambda: started.append(Demo(tmp_path)) or started[-1]
-    for d in started:
-        if d.proc.poll() is None:
-            d.proc.kill()
-            d.proc.wait()
-        d.kill_leftovers()
 
 
 @pytest.mark.timeout(DEMO_TIMEOUT_S + 120)
@@ -113,7 +27,7 @@ def test_the_quick_profile_trains_scores_every_planner_and_writes_the_report(dem
     assert code == 0, out
     assert d.leftovers() == [], out  # every service it started is stopped
 
-    stages = [m.group(1) for ln in d.lines if (m := re.match(r"^\s*\d+\.\d s  (.*)$", ln))]  # "   12.3 s  name  detail"
+    stages = d.stages
     for stage in ("mesh up", f"{WS}: embedding", f"{WS}: teacher", f"{WS}: distill", f"{WS}: student", "report", "mesh down",
                   "total", *(f"{WS}: score {p}" for p in PLANNERS)):
         assert any(s.startswith(stage) for s in stages), (stage, out)
