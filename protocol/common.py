@@ -63,7 +63,7 @@ FloatQuad = Annotated[tuple[float, float, float, float], BeforeValidator(_list_a
 class Value(BaseModel):
     """A nested value type: strict about unknown fields and about types, not versioned on its own.
 
-    Strict (issue 10): what protocol/schema/ says is exactly what is accepted. An integer field
+    Strict: what protocol/schema/ says is exactly what is accepted. An integer field
     refuses ``true``, ``1.0`` and ``"1"``; a bool field refuses 0 and 1; a str field refuses bin and
     a bytes field str. A float field takes an integer too (JSON Schema's ``number`` admits one, and
     encoders in other languages write a whole float as an int).
@@ -74,7 +74,7 @@ class Value(BaseModel):
 
 def _version_required(schema: dict[str, Any], cls: type) -> None:
     # The Python default only spares a Python sender from writing it; on the wire the field is
-    # required, as decode() has it (issue 18): were a missing version read as the default, a
+    # required, as decode() has it: were a missing version read as the default, a
     # message written for version 1 would be read as version 2 the day SCHEMA_VERSION moves on,
     # which is what the field is there to prevent.
     schema["required"] = ["schema_version", *(r for r in schema.get("required", []) if r != "schema_version")]

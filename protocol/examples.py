@@ -108,7 +108,7 @@ def examples() -> dict[str, BaseModel]:
     return {type(m).__name__: m for m in ex}
 
 
-# -- refused payloads: strict wire types (issue 10) -------------------------------------------
+# -- refused payloads: strict wire types -------------------------------------------
 
 NOT_AN_INTEGER = {"true": True, "1.0": 1.0, "str_1": "1"}
 """what an integer field refuses though a lax reader would take it as 1"""
@@ -154,7 +154,7 @@ def refused() -> list[dict]:
             for label, value in values.items():
                 wire = _set(to_wire(ex[model]), field, value)
                 cases.append({"name": f"{model}__{field.replace('.', '_')}__{label}", "model": model, "field": field, "wire": wire})
-    # a student's request, the one message every foreign student decodes (issue 18): each field
+    # a student's request, the one message every foreign student decodes: each field
     # wrong in the way another language's encoder is likely to get it wrong
     act = to_wire(ex["StudentActRequest"])
     png = {"format": "png", "array": None, "png": b"\x89PNG\r\n\x1a\n"}

@@ -1,11 +1,11 @@
-"""What one request may cost: every limit a service checks before it does any work (issue 10).
+"""What one request may cost: every limit a service checks before it does any work.
 
 One place for them all. The message models use them where a JSON Schema can say them
 (``maxItems``, ``maximum``: ``protocol/schema/``); the services check the rest, the sizes that
 depend on several fields, on a workspace, on a PNG header or on an artefact, before any work,
 and answer ``bad_request`` naming the field and the limit. Each limit says what a request at
 the limit costs, measured on the 2-core development machine (``benchmarks/bench_load.py``
-and the notes below); the README lists them.
+and the notes below); docs/protocol.md section 4 and docs/hardening.md list them.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ MAX_TRAJECTORIES = 32
 MAX_SEED = 2**63 - 1
 """the largest seed of any message (``ResetRequest``, ``RenderRequest``, ``ScoreRequest`` and its
 reply): a signed 64-bit integer, which every msgpack decoder reads as a plain integer. One bound
-for every seed field, so that a seed the evaluator takes is one the simulator takes (issue 18: a
+for every seed field, so that a seed the evaluator takes is one the simulator takes (a
 score with seed 2^63 answered ``internal`` when the simulator refused the evaluator's reset)"""
 
 PLANNER_CALL_TIMEOUT_S = 60.0

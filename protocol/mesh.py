@@ -23,5 +23,5 @@ class HealthReply(Message):
     host: str | None = Field(None, description="the host the instance runs on, as instance ids spell it; None from an "
                              "implementation that does not say")
     pid: int | None = Field(None, ge=1, description="the instance's process id on that host, so that `lmdpgn status` "
-                            "knows which process of `lmdpgn up` it is whatever its instance is named (issue 18); None "
+                            "knows which process of `lmdpgn up` it is whatever its instance is named; None "
                             "from an implementation that does not say")

@@ -1,6 +1,6 @@
 """A mesh client that imports nothing of lmd-pgn: only zenoh, msgpack and numpy.
 
-It is written from protocol/schema/*.json and the README alone, to show what a client in any
+It is written from protocol/schema/*.json and docs/protocol.md alone, to show what a client in any
 language does: build a msgpack map, send it as a Zenoh query, read either a reply or an error
 reply (an ``ErrorReply`` map), decode arrays from ``{dtype, shape, data}``.
 

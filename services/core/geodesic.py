@@ -1,4 +1,4 @@
-"""Geodesic distance to the goal (DESIGN section 6): Dijkstra on the inflated grid.
+"""Geodesic distance to the goal (docs/design.md §6): Dijkstra on the inflated grid.
 
 Graph
 -----

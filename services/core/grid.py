@@ -31,7 +31,7 @@ RESOLUTION_M = 0.1
 """Cell size of every workspace grid, metres."""
 
 ROBOT_RADIUS_M = 0.18
-"""Radius of the robot's disk, metres (DESIGN section 1)."""
+"""Radius of the robot's disk, metres (docs/design.md §1)."""
 
 
 @dataclass

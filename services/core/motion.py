@@ -1,4 +1,4 @@
-"""The robot's motion and its bumper (DESIGN section 1).
+"""The robot's motion and its bumper (docs/design.md §1).
 
 Robot
 -----
@@ -55,7 +55,7 @@ from services.core.grid import FREE, ROBOT_RADIUS_M, Workspace
 UPSAMPLE = 4
 """Fine raster cells per grid cell along each axis (0.1 m / 4 = 0.025 m)."""
 SAMPLE_M = 0.025
-"""Spacing of the collision samples along a move, metres (DESIGN asks for 0.05 m or finer)."""
+"""Spacing of the collision samples along a move, metres (docs/design.md §1)."""
 N_SAMPLES = int(round(STEP_M / SAMPLE_M)) + 1
 """Samples per move, the start (0 m) and the end (0.5 m) included: 21."""
 FINE_HEADING_DEG = 5.0
@@ -298,4 +298,4 @@ def apply_action(ws: Workspace, pose, action: int, rng: np.random.Generator) -> 
 
 
 SUCCESS_RADIUS_M = 0.25
-"""An episode succeeds when the robot's centre is within this distance of the goal (DESIGN 1)."""
+"""An episode succeeds when the robot's centre is within this distance of the goal (docs/design.md §1)."""

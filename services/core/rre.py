@@ -1,4 +1,4 @@
-"""Reciprocal-rank embedding (RRE; DESIGN section 3, paper section "Embedding Model").
+"""Reciprocal-rank embedding (RRE; docs/design.md §3, paper section "Embedding Model").
 
 From class probabilities ``p`` (N, C): rank the classes, 1 = most probable, ties broken by
 the lower class index first (a stable sort); ``v_i = 1 / rank_i`` for the top ``K`` classes
@@ -6,7 +6,7 @@ and 0 for the rest; L1-normalise (each row then sums to 1; its non-zero entries 
 ``1/r / H_K`` with ``H_K`` the K-th harmonic number).
 
 The 600 FPV place classes ``i = cell * 12 + heading bin`` fold onto the 50 LMD cells by
-``j = i // 12`` (DESIGN section 4): :func:`fold_to_cells`.
+``j = i // 12`` (docs/design.md §4): :func:`fold_to_cells`.
 """
 
 from __future__ import annotations

@@ -1,2 +1,2 @@
 """The transfer module: rolls out episodes, gathers teacher ranks and local map descriptors, and
-offers the distillation data set to any student (DESIGN section 7)."""
+offers the distillation data set to any student (docs/design.md §7)."""

@@ -1,4 +1,4 @@
-"""Carrying a teacher's target into the canonical frame of the local map (DESIGN section 7).
+"""Carrying a teacher's target into the canonical frame of the local map (docs/design.md §7).
 
 The teacher ranks actions in the robot's frame (action k >= 1 turns by (k-1)*30 degrees). The
 student's actions are subgoals in the canonical frame of its local map, whose forward axis lies

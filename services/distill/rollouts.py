@@ -1,5 +1,5 @@
 """Collect distillation samples: roll out the teacher, ask it for ranks at every visited state, and
-pair each target with the local map's descriptor in its canonical frame (DESIGN section 7).
+pair each target with the local map's descriptor in its canonical frame (docs/design.md §7).
 
 The algorithm takes its world as plain callables (a ``KdEnv``); ``collect.py`` backs them by the
 mesh (``sim/{ws}/reset`` and ``step``, ``teacher/{ws}/ranks``, ``embed/{ws}/lmd``), tests by

@@ -1,7 +1,7 @@
 """A learned compass for the local map's canonical frame: which of the four wall directions.
 
-The paper's entropy frame turns as the robot crosses a room (README, "The canonical frame": 60-77%
-of 0.25 m moves keep it within 15 degrees). The wall orientation modulo 90 degrees
+The paper's entropy frame turns as the robot crosses a room (60-77% of 0.25 m moves keep it
+within 15 degrees; docs/decisions.md). The wall orientation modulo 90 degrees
 (:func:`services.embedding.lmd.wall_axis`, ``a0``) holds still under rotation and translation
 alike; what no hand-made rule chose stably is the quadrant k of ``phi = a0 + 90 k``
 (``walls_dipole`` gained stability and lost rotation agreement). Here a small CNN chooses it:

@@ -2,7 +2,7 @@
 
 Nothing here imports the simulator: in production the lead wires ``render`` to the
 simulator's batched render queryable (``lmdpgn/sim/{ws}/render``); benchmarks and tests wire it
-in-process. Labels come from the sampled poses (offline training only, DESIGN section 3).
+in-process. Labels come from the sampled poses (offline training only, docs/design.md §3).
 
 The render callable (:class:`RenderFn`)
 ---------------------------------------

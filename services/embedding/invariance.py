@@ -1,4 +1,4 @@
-"""How invariant the LMD canonical frame is (DESIGN section 4, "Property to hold and test").
+"""How invariant the LMD canonical frame is (docs/design.md §4, "Property to hold and test").
 
 For every place (a position), the local map is rendered at the 12 headings ``30 k + u_k``
 (``u_k`` uniform in +-15 degrees, a random sub-bin offset) and canonicalised. With the sign

@@ -1,6 +1,6 @@
 """Local map descriptor: the invariant reference frame by hue-entropy minimisation.
 
-DESIGN section 4; paper, section "Invariant Reference Coordinate System".
+docs/design.md §4; paper, section "Invariant Reference Coordinate System".
 
 Input maps
 ----------
@@ -35,17 +35,11 @@ candidate ``phi`` the reference region is a fixed, *weighted* part of the canoni
 and ``H(phi) = -sum_j p_j log2 p_j`` of the weighted, L1-normalised hue histogram. The region
 must not be the uniformly weighted disk (its histogram does not change with rotation).
 
-Default (measured, benchmarks/measure_embedding.py ``regions``): the *cardioid* window
-``w(d) = cos^2(d / 2) = (1 + cos d) / 2`` over the whole disk (``window="cos"``,
-``sector_deg=360``): weight 1 straight ahead, 1/2 to the sides, 0 behind -- a soft forward
-half-disk. Hard sectors (``window="box"``: 60..240 degrees, with or without an inner radius or
-smoothing of H over angle) agreed across the 12 headings at only 55-76 % of places, because a
-single pixel entering or leaving the sector moves the arg-min; soft windows make ``H`` a smooth
-function of phi, and the widest was the most consistent. The histogram is smoothed with a
-pseudo-count ``alpha`` (300 pixels of a 51x51 map, scaled by (S/51)^2) on every hue present
-anywhere in the map: the thin walls and furniture give hues of a few pixels whose
-``p log p`` terms are the most sensitive to resampling; the Dirichlet-smoothed estimate took
-the clean agree rate from 85-92 % to 98-99 % on the three built-in workspaces.
+Default: the *cardioid* window ``w(d) = cos^2(d / 2) = (1 + cos d) / 2`` over the whole disk
+(``window="cos"``, ``sector_deg=360``): weight 1 straight ahead, 1/2 to the sides, 0 behind -- a
+soft forward half-disk. The histogram is smoothed with a pseudo-count ``alpha`` (300 pixels of a
+51x51 map, scaled by (S/51)^2) on every hue present anywhere in the map, a Dirichlet-smoothed
+estimate. Why these (hard sectors and the plain histogram were measured): docs/decisions.md.
 
 ``phi`` runs over multiples of ``step_deg`` (1 degree); pixels are binned by angle once, and
 all candidates cost one ``np.bincount`` and one product with a (B x B) circulant weight matrix.
@@ -57,12 +51,9 @@ pixels.
 
 Wall-aligned criteria (``criterion``, opt-in; the default stays the paper's entropy)
 ------------------------------------------------------------------------------------
-The entropy's arg-min over all angles holds still under rotation but not under translation: at
-one place it agrees across headings at 98-99 % of places, yet the canonical axis (psi + phi)
-forms a vortex around each room's centre, and a 0.25 m move turns it by a median 8-13 degrees
-(benchmarks/measure_frames.py). Buildings have mostly axis-aligned walls, and their orientation
-modulo 90 degrees is a property of the world, not of the robot's position. ``criterion`` other
-than ``"entropy"`` splits phi into
+The entropy's frame holds still under rotation but turns as the robot moves; the walls'
+orientation modulo 90 degrees is a property of the world, not of the robot's position
+(measurements: docs/decisions.md). ``criterion`` other than ``"entropy"`` splits phi into
 
 - the wall axis ``a0`` in [0, 90) (:func:`wall_axis`): the angle of
   ``sum |g| exp(4 i theta_g)`` over the Sobel gradients ``g`` of the R, G, B channels at the
@@ -85,9 +76,7 @@ than ``"entropy"`` splits phi into
 
 and falls back to the entropy criterion where a map has no edges (``a0`` undefined) and, for
 ``"walls_dipole"``, to ``"walls_entropy"`` where the dipole vanishes (a single colour). phi
-is then a real number (not a multiple of ``step_deg``). Cost about 0.2 ms a map more than the
-entropy (``"walls_entropy"`` computes the entropy profile too, ``"walls_dipole"`` does not);
-``"walls_compass"`` 5-8 ms a map (twelve CNN passes).
+is then a real number (not a multiple of ``step_deg``).
 """
 
 from __future__ import annotations
@@ -157,7 +146,7 @@ frame chooser (:func:`services.embedding.compass.phi_fn`), handed the wall axis 
 
 
 DEFAULT_REGION = ReferenceRegion()
-"""The measured default (see benchmarks/measure_embedding.py and the README)."""
+"""The default region (module docstring; why: docs/decisions.md)."""
 
 
 @dataclass(frozen=True)

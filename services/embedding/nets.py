@@ -1,4 +1,4 @@
-"""Place classifiers (DESIGN section 3): small CNNs for a CPU and VGG16 for the paper profile.
+"""Place classifiers (docs/design.md §3): small CNNs for a CPU and VGG16 for the paper profile.
 
 Every network takes float images (N, 3, H, W) in [0, 1] (see :func:`to_tensor`) and returns
 class logits (N, C). ``build(backbone, n_classes, in_size, kind)`` is the one factory the

@@ -1,4 +1,4 @@
-"""Place classes (DESIGN section 3; paper, section "Embedding Model") and a pose sampler.
+"""Place classes (docs/design.md §3; paper, section "Embedding Model") and a pose sampler.
 
 Layout
 ------

@@ -1,15 +1,11 @@
-"""Train the first-person place classifier (600 classes; DESIGN section 3), CleanRL style.
+"""Train the first-person place classifier (600 classes; docs/design.md §3), CleanRL style.
 
 ``train(config, render, grid, fits) -> metrics``: sample ``per_class`` poses for each of the 600
 (cell, heading) classes, render them through ``render`` (see :mod:`dataset`), train the CNN
 with cross-entropy, score a held-out set drawn with another seed, and save the artefact
 (:mod:`artefacts`). Metrics: ``fpv_top1`` (600 classes), ``fpv_cell_top1`` (the top-1 class's
 cell ``i // 12`` against the true cell), ``train_seconds`` (data and training, this process).
-
-Measured with the defaults (benchmarks/measure_embedding.py train, 2 CPU cores shared with
-other work): held-out cell top-1 87.2 / 88.1 / 87.8 % and 600-class top-1 75.9 / 76.5 / 77.5 %
-(apartment / office / house); on images rendered with camera noise, cell top-1 86.8 / 87.1 /
-87.9 %; 178-183 s each including rendering 12 fresh epochs of 14 k images (about 1 s of it).
+Measured accuracy and time: docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -74,15 +70,11 @@ class Config:
     """render the training images with the simulator's camera noise"""
     augment: bool = True
     """random lighting gain and pixel noise (the FpvNoise model) on a fraction ``augment_p`` of
-    every batch. Measured on the apartment (cell top-1, clean / noisy held-out images): off
-    87.1 / 69.4 %, p=1 84.4 / 85.0 %, p=0.5 85.6 / 85.2 % at 10 epochs and 87.2 / 86.8 % at 12"""
+    every batch, for robustness to camera noise (docs/decisions.md)"""
     augment_p: float = 0.5
     """with ``augment``, the probability that an image of a batch is augmented"""
     rre_k: int = 20
-    """default top-K of the reciprocal-rank embedding, stored in the artefact (held-out
-    nearest-neighbour retrieval of the cell, cosine against the training set: K=5 82.5-85.8 %,
-    K=20 84.2-86.0 %, K=600 84.4-86.3 % on the three built-in workspaces: 20 is as good as the
-    dense vector and sparser)"""
+    """default top-K of the reciprocal-rank embedding, stored in the artefact (docs/decisions.md)"""
     threads: int = 2
     """torch CPU threads"""
     tag: str = ""

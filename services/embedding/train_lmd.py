@@ -1,15 +1,11 @@
-"""Train the local-map place classifier (50 cells x 12 frame bins; DESIGN section 4), CleanRL style.
+"""Train the local-map place classifier (50 cells x 12 frame bins; docs/design.md §4), CleanRL style.
 
 ``train(config, render, grid, fits) -> metrics``: sample ``per_class`` poses in each of the 50
 cells (headings uniform), render their local maps through ``render`` (see :mod:`dataset`),
 canonicalise them (:mod:`lmd`, the reference region below), train the CNN on the canonical
 maps with cross-entropy, score a held-out set drawn with another seed, save the artefact.
 Metrics: ``lmd_top1`` (the classes, held out), ``lmd_cell_top1`` (their cells) and
-``train_seconds`` (data and training).
-
-Measured with one frame bin (the paper's classes) (benchmarks/measure_embedding.py train, 2 CPU cores shared with
-other work): held-out top-1 95.9 / 94.9 / 94.9 % (apartment / office / house), 89 / 93 / 92 %
-on maps rendered with SLAM noise, about 45 s each.
+``train_seconds`` (data and training). Measured accuracy and time: docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -76,8 +72,7 @@ class Config:
     """render the training maps with the simulator's SLAM noise (pose jitter, dropout)"""
     augment: bool = True
     """random small rotation (+-5 deg), shift (+-1 px) and 5 % pixel dropout on every batch of
-    canonical maps, the SLAM noise model; costs under a point of clean held-out accuracy
-    (apartment 95.9 % with, 96.6 % without) for robustness to noisy maps"""
+    canonical maps (the SLAM noise model), for robustness to noisy maps (docs/decisions.md)"""
     sector_deg: float = DEFAULT_REGION.sector_deg
     """reference region: width of the forward sector of the canonical map, degrees"""
     r_min: float = DEFAULT_REGION.r_min
@@ -89,44 +84,26 @@ class Config:
     smooth_deg: float = DEFAULT_REGION.smooth_deg
     """half-width of the smoothing of the entropy over angle, degrees"""
     criterion: Literal["entropy", "walls_entropy", "walls_dipole", "walls_compass"] = "entropy"
-    """how the canonical frame is chosen: "entropy" (the paper's), "walls_entropy",
-    "walls_dipole" or "walls_compass" (on the wall axes; services/embedding/lmd.py,
-    benchmarks/measure_frames.py). "walls_compass" first trains the compass (below) on raw local
-    maps, canonicalises the classifier's maps with it and stores it in the artefact. Measured served
-    (README, "The compass as the served LMD's frame"; the demo's teachers, three student seeds):
-    0.25 m moves within 15 degrees 97.0-100 % against 58-75 % for the entropy, places agreeing
-    over 12 headings 94.5-100 % against 99-100 %, students drawing 100 / 99.8 / 99.0 % against
-    100 / 99.8 / 96.8 % (apartment / office / house); on the held-out intel_lab, whose walls do
-    not run along two orthogonal directions, 86-87.5 % of moves and 76 % of places, students
-    92.2 % against 92.7 %: hence not the default"""
+    """how the canonical frame is chosen: "entropy" (the paper's) or, on the wall axes,
+    "walls_entropy", "walls_dipole" or "walls_compass" (services/embedding/lmd.py);
+    "walls_compass" first trains the compass on raw local maps and stores it in the artefact (not the
+    default: it holds only where walls are square; docs/decisions.md)"""
     compass_maps: int = 30_000
-    """walls_compass: local maps that train the compass, compass_maps / cells of the LMD grid in
-    every cell with room for the robot (so fewer where cells are empty), at uniform positions and
-    headings of a seed of their own (measure_frames.py: 30,000 gave held-out quadrant accuracy
-    98.8-99.3 %)"""
+    """walls_compass: local maps that train the compass, compass_maps / cells in every cell with
+    room for the robot, at uniform positions and headings of a seed of their own"""
     compass_epochs: int = 10
     """walls_compass: passes of the compass over its maps"""
     grid_long: int = LONG_SIDE_CELLS
-    """place cells along the longer side of the free-space box (the LMD classes): 10 x 5 is the
-    paper's layout, shared with the FPV classes; 20 x 10 gives 200 cells of a quarter of the
-    area (DESIGN section 3 stays the FPV's layout); recorded in the artefact's place_grid"""
+    """place cells along the longer side of the free-space box (the LMD classes; 10 x 5 is the
+    paper's layout, which the FPV classes keep, docs/design.md §3); recorded in the artefact"""
     grid_short: int = SHORT_SIDE_CELLS
     """place cells along the shorter side (see grid_long)"""
     frame_bins: int = 12
     """classes per cell by the world direction of the canonical axis (psi + phi), in bins of
-    360/frame_bins degrees: class = cell * frame_bins + bin (labels from the training poses, as
-    the cells are; at run time only the map is needed). 1 is the paper's (a class is a cell).
-    The paper's frame turns as the robot crosses a room, so one cell mixes canonical frames and
-    one descriptor stood for targets in different frames; with 12 bins a canonical target means
-    one world direction again. Measured (200 test episodes, seed 1, the served teachers, 1,024
-    distillation episodes): the MLP student in the house 65.0 % with 1 bin (40 epochs), 83.5 %
-    with 12 (40 epochs); in the office 88.5 % with 1 bin (40 epochs), 85.5 % with 12 (stopped by
-    patience at 16): within each other's intervals. Held-out accuracy with 12 bins: cell 94.4 /
-    95.3 % (house / office), class 86.8 / 89.4 %"""
+    360/frame_bins degrees: class = cell * frame_bins + bin, labelled from the training poses; 1 is the paper's (a class is a cell;
+    why 12: docs/decisions.md)"""
     rre_k: int = 20
-    """default top-K of the reciprocal-rank embedding, stored in the artefact (held-out
-    nearest-neighbour retrieval of the cell: K=5 94.1-95.2 %, K=20 94.8-95.6 %, K=50
-    94.4-95.7 % on the three built-in workspaces)"""
+    """default top-K of the reciprocal-rank embedding, stored in the artefact (docs/decisions.md)"""
     threads: int = 2
     """torch CPU threads"""
     tag: str = ""

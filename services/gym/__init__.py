@@ -1,4 +1,4 @@
-"""Point-goal navigation as Gymnasium environments (issue 12).
+"""Point-goal navigation as Gymnasium environments.
 
 Importing this package registers ``lmdpgn/PointNav-v0``::
 
@@ -12,7 +12,7 @@ Importing this package registers ``lmdpgn/PointNav-v0``::
 
 Spec sheet
 ----------
-- Task: DESIGN section 1. A disk robot (radius 0.18 m) in a 2D workspace with one fixed goal;
+- Task: docs/design.md §1. A disk robot (radius 0.18 m) in a 2D workspace with one fixed goal;
   starts are the simulator's seeded random starts (geodesic distance within the workspace's
   ``start_distance``).
 - Actions: ``Discrete(13)``, robot frame. 0 is theta_o, a turn to a random collision-free
@@ -28,7 +28,7 @@ Spec sheet
   - always ``"safe"``: ``MultiBinary(13)`` (int8), the bumper's safe mask over the actions.
   Images are channels last (H, W, 3), as Gymnasium renders and as Stable-Baselines3 transposes.
 - Reward (metres): the geodesic progress ``d(x_t) - d(x_{t+1})`` to the goal (the oracle's
-  Dijkstra distance on the grid inflated by the robot's radius, DESIGN section 6), so an
+  Dijkstra distance on the grid inflated by the robot's radius, docs/design.md §6), so an
   episode's rewards add up to ``d(start) - d(end)``; 0 where either distance is unreachable.
   Optional ``success_bonus`` (added on reaching the goal) and ``collision_penalty`` (subtracted
   on a move that hit something), both 0 by default.

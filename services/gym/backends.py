@@ -30,7 +30,7 @@ class Sight:
     local_map_size: int = 51
     """local map side, pixels (51 = 0.1 m per pixel)"""
     noise: bool = False
-    """lighting and pixel noise on images, SLAM error on local maps (DESIGN section 2)"""
+    """lighting and pixel noise on images, SLAM error on local maps (docs/design.md §2)"""
 
 
 class Batch(NamedTuple):

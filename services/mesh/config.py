@@ -3,7 +3,7 @@
 The embedded default: one router listening on ``tcp/127.0.0.1:7447`` (``lmdpgn router``) and
 every service a ``client`` connected to it, multicast scouting off. Services are clients, not
 peers, because peers connect directly to each other and bypass the router's access control
-(DESIGN section 10). Overrides, strongest first: command-line flags, then the environment
+(docs/design.md §10). Overrides, strongest first: command-line flags, then the environment
 (``LMDPGN_CONNECT``, ``LMDPGN_LISTEN`` as comma-separated endpoints, ``LMDPGN_ZENOH_CONFIG`` a
 JSON5 file such as those in ``deploy/zenoh/``), then the default.
 

@@ -2,7 +2,7 @@
 
 ``runtime.call`` trusts the service it asks: it takes Zenoh's default consolidation, which keeps
 the *latest* reply of a key and holds replies back until the query ends. Against a student that
-answers twice, that made the second reply count (issue 18: a second reply of 13 actions for 4
+answers twice, that made the second reply count (a second reply of 13 actions for 4
 maps ended a score with ``internal``); against one that answers and keeps the query open, the
 answer waited out the whole timeout. ``ask_first`` asks without consolidation: the first reply is
 returned as it arrives, and every later reply to the same query (until the query ends, at most

@@ -7,7 +7,7 @@ its log. ``down`` stops exactly the pids it wrote (SIGTERM, then SIGKILL after a
 
 A pid file is matched to its instance on the mesh by the pid in the instance's health reply
 (``HealthReply.pid``), not by the instance's name: a student's instance is its name
-(``alive/student/{name}``), a simulator's ``{host}-{pid}`` (issue 18). One run folder holds one
+(``alive/student/{name}``), a simulator's ``{host}-{pid}``. One run folder holds one
 mesh: ``{run_dir}/mesh`` records its router's endpoints and prefix, so that two meshes run from
 one checkout with two run folders and two ports, and neither is mistaken for the other.
 """

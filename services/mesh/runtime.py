@@ -174,7 +174,7 @@ class Service:
         The token goes last because a client that sees it will query at once: declarations
         travel in order on this session's link, so a router that shows the token already routes
         every queryable declared before it. A token declared first left a window in which a
-        client found the service live and its endpoint unmatched (a CI failure, issue 9).
+        client found the service live and its endpoint unmatched (a CI failure).
         """
         if self._token is None and not self._closed:
             self._token = self.session.liveliness().declare_token(keys.ALIVE.key(self.prefix, service=self.service,
@@ -190,7 +190,7 @@ class Service:
         ``*`` for the rest; the handler receives every parameter parsed from the query's key.
         ``workers`` > 1 answers up to that many of the endpoint's queries at once (a thread pool
         fed by the endpoint's receiving thread, which waits while all are busy), for a handler that
-        may wait on another service: one query's wait then does not hold up the next (issue 10).
+        may wait on another service: one query's wait then does not hold up the next.
         """
         if endpoint.kind != "query" or endpoint.request is None:
             raise ValueError(f"{endpoint.template} is not a query endpoint")

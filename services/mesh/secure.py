@@ -1,7 +1,7 @@
 """The secure profile: who may do what on the mesh, and the Zenoh configuration that enforces it.
 
 Three locks, all checked by the router (services are ``client``s, so that every message crosses it,
-DESIGN section 10):
+docs/design.md §10):
 
 - TLS with mutual certificates: the router and every process hold a certificate of the mesh's
   private CA (``make certs``, deploy/certs/make_certs.sh); a client without one, or with one of

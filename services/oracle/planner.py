@@ -1,11 +1,11 @@
-"""The oracle's planner (DESIGN section 6): rewards, the best action, and start poses.
+"""The oracle's planner (docs/design.md §6): rewards, the best action, and start poses.
 
 Training only: everything here reads the geodesic distance field (``services.core.geodesic``),
 which no planner under evaluation may see.
 
 Reward
 ------
-``r = d(x_t) - d(x_{t+1})`` metres of geodesic progress (DESIGN section 5), so an episode's
+``r = d(x_t) - d(x_{t+1})`` metres of geodesic progress (docs/design.md §5), so an episode's
 rewards add up to ``d(start) - d(end)``. No bonus or penalty here; a trainer adds its own.
 
 Best action (the rule, since theta_o cannot be aimed)
@@ -61,7 +61,7 @@ from services.core.geodesic import StartSampler
 from services.core.grid import Workspace
 
 LAST_METRE_M = 1.0
-"""Geodesic distance below which theta_o's fine headings are considered (DESIGN section 6)."""
+"""Geodesic distance below which theta_o's fine headings are considered (docs/design.md §6)."""
 DEAD_END_PENALTY_M = 1.0
 STALL_M = 0.5
 """A two-step look-ahead that gains less than this (metres) triggers the escape search."""

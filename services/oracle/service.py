@@ -64,7 +64,7 @@ def _opt(d: np.ndarray) -> list[float | None]:
 class Oracle:
     """The oracle's handlers. Each workspace is learnt once, under a lock of its own: a simulator
     that does not answer ``info`` for one workspace holds up requests for that workspace alone
-    (issue 10: one global lock made every oracle endpoint wait 10 s)."""
+    (one global lock made every oracle endpoint wait 10 s)."""
 
     def __init__(self, session, prefix: str | None, cache_dir: str | None = "data/geodesic"):
         self.session = session

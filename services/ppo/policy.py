@@ -6,7 +6,7 @@ reads it) and ``ppo-{name}.json`` beside it: the workspace, the observation it w
 training, the run name and the trainer's Config.
 
 Acting: the mode of the policy's action distribution among the safe actions (every planner here
-chooses only among safe actions, DESIGN section 1; the policy was trained without the mask, on
+chooses only among safe actions, docs/design.md §1; the policy was trained without the mask, on
 the same observation). A state where nothing is safe takes the mode over all actions.
 """
 

@@ -1,5 +1,5 @@
 """Train the PPO baseline (Stable-Baselines3) on ``lmdpgn/PointNav-v0``: the end-to-end learner a
-navigation researcher would pick instead of the teacher and its student (issue 12), as Habitat's
+navigation researcher would pick instead of the teacher and its student, as Habitat's
 PointNav baselines do. One file, top to bottom, as in CleanRL.
 
 Environment

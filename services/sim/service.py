@@ -46,7 +46,7 @@ LOCAL_MAP_RADIUS_M = 2.5
 class Hosted:
     """One workspace hosted by this process, with its episodes. ``lock`` guards the episode
     table alone (it is not thread-safe); rendering needs no lock (scratch buffers are per thread),
-    so that a big render or the images of a big reset never hold up a step (issue 10)."""
+    so that a big render or the images of a big reset never hold up a step."""
 
     ws: Workspace
     field: np.ndarray

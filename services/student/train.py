@@ -1,4 +1,4 @@
-"""Train the student MLP on the distillation data set (DESIGN section 7), top to bottom.
+"""Train the student MLP on the distillation data set (docs/design.md §7), top to bottom.
 
 Data: the transfer module's samples, local map descriptor (D: the LMD classifier's classes, 600 by default) -> canonical target (13), merged
 (sampling-efficient KD) or raw. Loss: KL(target || student). Adam, lr 0.001, batch 32 (the
@@ -44,8 +44,7 @@ class Config:
     """passes over the training samples, at most (see ``patience``)"""
     patience: int = 6
     """stop after this many epochs without a lower held-out KL (0: run every epoch); the best
-    epoch is kept either way. Measured in the house (merged set): the held-out KL bottomed at
-    epoch 8 and rose after it, so 40 epochs spent 4x the time for a worse-fitted tail"""
+    epoch is kept either way (docs/decisions.md)"""
     batch_size: int = 32
     """samples per Adam step (the paper's)"""
     lr: float = 1e-3

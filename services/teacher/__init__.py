@@ -1,1 +1,1 @@
-"""The teacher: nearest-neighbour Q-learning over first-person states (DESIGN section 5)."""
+"""The teacher: nearest-neighbour Q-learning over first-person states (docs/design.md §5)."""

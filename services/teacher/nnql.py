@@ -1,6 +1,6 @@
 """Nearest-neighbour Q-learning (NNQL): Shah and Xie, "Q-learning with Nearest Neighbors", NeurIPS 2018.
 
-DESIGN section 5. Q(s, a) over the 13 actions is held at a growing set of *centres*, points of
+docs/design.md §5. Q(s, a) over the 13 actions is held at a growing set of *centres*, points of
 the state space. A state is answered by its k nearest centres, weighted by a kernel of bandwidth
 h; a state farther than h from every centre becomes a new centre.
 
@@ -8,7 +8,7 @@ Spec sheet
 - States: float32 (N, D), D = 600 in production (the FPV reciprocal-rank embedding: L1-normalised,
   L2 norm ~0.35). Distances are Euclidean (L2), in embedding units.
 - Actions: 0..12 as in ``protocol.actions``, robot frame.
-- Q values: float32, in the units of the reward (metres of geodesic progress in DESIGN section 5),
+- Q values: float32, in the units of the reward (metres of geodesic progress in docs/design.md §5),
   discounted by gamma.
 - Update: Q(s,a) += alpha (R + gamma max_{a' safe} Q(s',a') - Q(s,a)); the increment goes to the
   centres that answered s, in proportion to their weights.

@@ -1,4 +1,4 @@
-"""From Q values to what a student learns from (DESIGN section 5, "Ranks").
+"""From Q values to what a student learns from (docs/design.md §5, "Ranks").
 
 All arrays are in the robot frame of ``protocol.actions``: column a is action a. A row's safe
 mask says which actions the bumper allows; unsafe actions never win, never rank, never weigh.

@@ -1,4 +1,4 @@
-"""Train the NNQL teacher (DESIGN section 5): many 4-step episodes at once, epsilon-greedy over
+"""Train the NNQL teacher (docs/design.md §5): many 4-step episodes at once, epsilon-greedy over
 safe actions, reward the oracle's geodesic progress. One file, top to bottom, as in CleanRL.
 
 The algorithm takes its world as plain callables (a ``TeacherEnv``): ``services/teacher/jobs.py``
@@ -66,8 +66,7 @@ class Config:
     episodes: int = 0
     """training episodes; 0: scaled to the workspace (episodes_per_m2 x free area, clipped)"""
     episodes_per_m2: float = 250.0
-    """with episodes 0: episodes per square metre of free space (office, training seed 2: 150 gave
-    76.5 % test success, 250 gave 82 %; seeds 0 and 1 were at 97.5 % with 150)"""
+    """with episodes 0: episodes per square metre of free space (docs/decisions.md)"""
     min_episodes: int = 10_000
     """with episodes 0: at least this many"""
     max_episodes: int = 40_000
@@ -79,9 +78,7 @@ class Config:
     h: float = 0.2
     """NNQL bandwidth: a state farther than h (L2, embedding units) from every centre is a new centre"""
     k: int = 2
-    """NNQL neighbours that vote (benchmarks/ablate_teacher.py, test success: house, training seed 1,
-    k=4 75.0 % -> k=2 96.5 %; office, seed 2, 82.0 % -> 98.5 %: four neighbours blur the values
-    of places whose embeddings are close but whose best actions differ)"""
+    """NNQL neighbours that vote (2: four blurred places whose best actions differ; docs/decisions.md)"""
     kernel: Literal["gaussian", "uniform"] = "gaussian"
     """NNQL kernel over the k nearest centres"""
     alpha: float = 0.1

@@ -8,7 +8,7 @@
 //      <Model>.json), validates that with ajv (JSON Schema draft 2020-12, strict mode, format
 //      `binary` checked as strict base64) and compares it with protocol/vectors/<Model>.json,
 //   4. re-encodes it twice -- from the decoded msgpack and from the JSON vector -- with the
-//      README's rules (floats as float64 wherever the schema says `number`, ints as the smallest
+//      rules of docs/protocol.md §1 (floats as float64 wherever the schema says `number`, ints as the smallest
 //      msgpack int, bytes as bin, nil for null, every field present) and compares the bytes with
 //      the golden file,
 //   5. checks the rule the schema cannot say (NDArray data length),
@@ -271,7 +271,7 @@ function toWire(v, schemaNode, root, from, order, where, notes) {
   }
 }
 
-/** The rule the JSON Schema cannot state (a pydantic model validator), as the README gives it. */
+/** The rule the JSON Schema cannot state (a pydantic model validator), as docs/protocol.md gives it. */
 function semanticChecks(refName, obj, where) {
   if (refName === "NDArray") {
     const count = obj.shape.reduce((a, x) => a * Number(x), 1);

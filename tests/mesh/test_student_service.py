@@ -3,7 +3,7 @@ router on loopback, with a fake ``embed/{ws}/lmd`` so that no torch classifier i
 
 The fake embedding service reads each local map's corner pixel: red = the place (its descriptor is
 ``DESC[place]``), green = m and blue = 14 + j, so that ``phi = 30*m + j`` degrees with j in
--14..14 (``round(phi / 30) = m``). The student's MLP (DESIGN section 7's 50 -> 2048 -> 1024 -> 13)
+-14..14 (``round(phi / 30) = m``). The student's MLP (docs/design.md §7's D -> 2048 -> 1024 -> 13)
 is given weights here (``with_best``) so that its best canonical action at place p is ``BEST[p]``,
 and saved with ``save_student`` at ``student_path``. Expected replies are computed in this file
 from the model's canonical probabilities with the shift written out.

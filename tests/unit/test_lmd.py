@@ -1,4 +1,4 @@
-"""The invariant reference frame of local maps (services/embedding/lmd.py; DESIGN section 4).
+"""The invariant reference frame of local maps (services/embedding/lmd.py; docs/design.md §4).
 
 Synthetic local maps only: a small painted world (rooms with flat floor colours, walls with a
 colour per cell, a pillar) sampled around a pose without occlusion, in the simulator's

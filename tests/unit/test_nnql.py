@@ -1,4 +1,4 @@
-"""Nearest-neighbour Q-learning and the rank targets (services/teacher/nnql.py, ranks.py; DESIGN section 5)."""
+"""Nearest-neighbour Q-learning and the rank targets (services/teacher/nnql.py, ranks.py; docs/design.md §5)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def train(table: NNQL, embed: np.ndarray, safe_of, step, goal: int, rng: np.rand
           episodes: int, epsilon: float = 0.3, max_steps: int = 40) -> None:
     """Epsilon-greedy episodes from random starts; reward 1 on reaching the goal, else 0.
 
-    A sparse reward (not DESIGN's geodesic progress) so that only bootstrapping through gamma
+    A sparse reward (not docs/design.md §5's geodesic progress) so that only bootstrapping through gamma
     can carry the goal back along the chain: a greedy-on-reward policy would not pass.
     """
     starts = [s for s in range(len(embed)) if s != goal]

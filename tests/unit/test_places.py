@@ -1,4 +1,4 @@
-"""Place classes and the pose sampler (services/embedding/places.py; DESIGN section 3)."""
+"""Place classes and the pose sampler (services/embedding/places.py; docs/design.md §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reciprocal-rank embedding (services.core.rre.py; DESIGN section 3)."""
+"""Reciprocal-rank embedding (services.core.rre.py; docs/design.md §3)."""
 
 from __future__ import annotations
 
