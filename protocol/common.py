@@ -11,7 +11,7 @@ from enum import Enum
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from protocol.actions import NUM_ACTIONS, Action
 from protocol.limits import MAX_ABS_PSI_DEG, MAX_ARRAY_BYTES, MAX_COORDINATE_M
@@ -93,6 +93,15 @@ class Message(Value):
         description=f"wire schema version, required: {SCHEMA_VERSION}; a message without it is refused as bad_request, "
                     "one of another version as version_mismatch",
     )
+
+    @field_validator("schema_version")
+    @classmethod
+    def _this_version(cls, v: int) -> int:
+        # decode() answers a top-level message of another version with version_mismatch before this
+        # runs; this catches the messages nested in another (a DatasetReply's KdSamples)
+        if v != SCHEMA_VERSION:
+            raise ValueError(f"schema_version {v} is not supported; this side speaks {SCHEMA_VERSION}")
+        return v
 
 
 class NDArray(Value):

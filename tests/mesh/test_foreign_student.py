@@ -163,16 +163,16 @@ def _rows(seed: int, n: int = 20):
 # -- the file --------------------------------------------------------------------------------------
 
 def test_the_foreign_student_imports_only_the_standard_library_zenoh_msgpack_and_numpy():
-    tree = ast.parse(STUDENT.read_text())
     names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            assert node.level == 0, "a relative import"
-            names.add(node.module.split(".")[0])
-    assert {"zenoh", "msgpack", "numpy"} <= names
-    assert names - {"zenoh", "msgpack", "numpy"} <= set(sys.stdlib_module_names), names - set(sys.stdlib_module_names)
+    for path in (STUDENT, STUDENT.with_name("wire.py")):  # wire.py: its reader of protocol/schema/*.json
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                assert node.level == 0, "a relative import"
+                names.add(node.module.split(".")[0])
+    assert {"zenoh", "msgpack", "numpy", "wire"} <= names
+    assert names - {"zenoh", "msgpack", "numpy", "wire"} <= set(sys.stdlib_module_names), names - set(sys.stdlib_module_names)
 
 
 # -- answers ---------------------------------------------------------------------------------------
