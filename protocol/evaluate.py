@@ -21,8 +21,10 @@ from protocol.limits import (
     MAX_EPISODES,
     MAX_EVAL_EPISODE_STEPS,
     MAX_EVAL_STEP_LIMIT,
+    MAX_FPV_SIZE,
     MAX_SEED,
     MAX_TRAJECTORIES,
+    MIN_FPV_SIZE,
     MIN_PLANNER_CALL_TIMEOUT_S,
     PLANNER_CALL_TIMEOUT_S,
 )
@@ -35,7 +37,7 @@ class ScoreRequest(Message):
                           f"all); also episodes x step_limit is at most {MAX_EVAL_EPISODE_STEPS}")
     seed: int = Field(0, ge=0, le=MAX_SEED, description="seed of the starts (and of the random planner)")
     step_limit: int = Field(50, ge=1, le=MAX_EVAL_STEP_LIMIT, description="steps per episode (the paper's 50)")
-    fpv_size: int = Field(64, ge=16, le=224, description="side of the first-person images given to the teacher, pixels "
+    fpv_size: int = Field(64, ge=MIN_FPV_SIZE, le=MAX_FPV_SIZE, description="side of the first-person images given to the teacher, pixels "
                                                           "(the size it was trained on: 64, or 224 in the paper profile)")
     trajectories: int = Field(0, ge=0, le=MAX_TRAJECTORIES, description="answer the poses of the first this many episodes")
     planner_timeout_s: float | None = Field(

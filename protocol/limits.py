@@ -4,7 +4,7 @@ One place for them all. The message models use them where a JSON Schema can say 
 (``maxItems``, ``maximum``: ``protocol/schema/``); the services check the rest, the sizes that
 depend on several fields, on a workspace, on a PNG header or on an artefact, before any work,
 and answer ``bad_request`` naming the field and the limit. Each limit says what a request at
-the limit costs, measured on the 2-core development machine (``benchmarks/bench_load.py``
+the limit costs, measured on the 2-core development machine (``benchmarks/timings/bench_load.py``
 and the notes below); docs/protocol.md section 4 and docs/hardening.md list them.
 """
 
@@ -26,6 +26,11 @@ uniform over the safe actions to float precision"""
 MAX_EPISODES = 1024
 """episodes one reset starts or one step moves; test episodes of one evaluation (one reset
 starts them all, so that every planner gets the same starts)"""
+
+MIN_FPV_SIZE = 16
+MAX_FPV_SIZE = 224
+"""side of the first-person images a request may ask the teacher's side to render, pixels (224 is
+VGG16's input, the paper's)"""
 
 MAX_STEP_LIMIT = 10_000
 """steps of one simulator episode"""

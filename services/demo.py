@@ -7,15 +7,17 @@ MLP, scores every planner through ``eval/{ws}/score`` on the same seeded test ep
 the paper's Table I for our workspaces, writes the report (``runs/<timestamp>/``, services/
 evaluate/report.py) and stops every service it started, also on Ctrl-C or SIGTERM.
 
-- Each stage prints one line with its time. Training stages run the real ``lmdpgn`` commands in
-  this process (their arguments are printed to the log, ``{run_dir}/logs/demo.log``, which also
-  holds every log line; the console shows warnings only, all with ``-v``).
+- Each stage prints one line with its time. Training stages call, in this process, the jobs that
+  ``lmdpgn train``, ``embed`` and ``distill`` call (their configs go to the log,
+  ``{run_dir}/logs/demo.log``, which holds every log line; the console shows warnings only, all
+  with ``-v``).
 - Artefacts that exist and match are reused: classifiers of the profile's backbone and image
-  size, a finished teacher trained on the classifier now on disk (``cli._teacher_matches``), a
+  size, a finished teacher trained on the classifier now on disk (``teacher_matches``), a
   data set newer than its teacher with the profile's episodes (a shorter one is resumed), a
-  student newer than its data set. Anything else is retrained. A data set older than its teacher
-  (or made with another LMD classifier) is moved aside (``samples.stale-<time>.npz``), never deleted. Every artefact is written
-  atomically, so a stage cut short by Ctrl-C leaves the last finished one in place.
+  student newer than its data set and chosen by its selection record, each made with the run's
+  ``--train-seed``. Anything else is retrained. A data set older than its teacher (or made with
+  another LMD classifier or seed) is moved aside (``samples.stale-<time>.npz``), never deleted.
+  Every artefact is written atomically, so a stage cut short by Ctrl-C leaves the last finished one in place.
 - A profile's artefacts live in its own data folder (``data``, ``data/quick``, ``data/paper``):
   the quick profile never overwrites the default's models.
 - ``--workspace FILE.yaml`` (a map of one's own, docs/own_map.md) is checked before anything
@@ -31,8 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
-import json
+import dataclasses
 import logging
 import signal
 import sys
@@ -71,10 +72,12 @@ class Profile:
     fpv_size: int = 64
     """side of the first-person images, pixels, for the classifier, the teacher, the transfer module
     and the evaluation alike"""
-    embedding_args: tuple[str, ...] = ()
-    """further flags of ``lmdpgn train embedding``"""
-    teacher_args: tuple[str, ...] = ()
-    """further flags of ``lmdpgn train teacher``"""
+    fpv_overrides: tuple[tuple[str, object], ...] = ()
+    """fields of the first-person classifier's config (services/embedding/train_fpv.py Config) the profile sets"""
+    lmd_overrides: tuple[tuple[str, object], ...] = ()
+    """fields of the local map classifier's config (services/embedding/train_lmd.py Config) the profile sets"""
+    teacher_overrides: tuple[tuple[str, object], ...] = ()
+    """fields of the teacher's config (services/teacher/train.py Config) the profile sets"""
     distill_episodes: int = 1024
     """episodes the transfer module rolls out (``lmdpgn distill --episodes``)"""
     student_overrides: tuple[tuple[str, object], ...] = ()
@@ -97,10 +100,10 @@ PROFILES: dict[str, Profile] = {
     "quick": Profile(
         "quick", "one workspace, tiny budgets (a smoke run: the numbers mean nothing), 50 test episodes",
         workspaces=("apartment",), test_episodes=50, data_dir="data/quick",
-        embedding_args=("--fpv-epochs", "1", "--fpv-per-class", "2", "--fpv-val-per-class", "1",
-                        "--lmd-epochs", "3", "--lmd-per-class", "40", "--lmd-val-per-class", "4"),
-        teacher_args=("--episodes", "1024"), distill_episodes=128, student_overrides=(("epochs", 3),), student_candidates=2,
-        selection_episodes=20, invariance_places=0),
+        fpv_overrides=(("epochs", 1), ("per_class", 2), ("val_per_class", 1)),
+        lmd_overrides=(("epochs", 3), ("per_class", 40), ("val_per_class", 4)), teacher_overrides=(("episodes", 1024),),
+        distill_episodes=128, student_overrides=(("epochs", 3),), student_candidates=2, selection_episodes=20,
+        invariance_places=0),
     "paper": Profile(
         "paper", "the paper's setting: VGG16 on 224 x 224 first-person images, more episodes (hours without a GPU)",
         workspaces=("apartment", "office", "house"), test_episodes=500, data_dir="data/paper", fpv_backbone="vgg16",
@@ -205,42 +208,7 @@ class Stages:
         self.line(name, time.monotonic() - t, detail[0])
 
 
-# -- the mesh ------------------------------------------------------------------------------------
-
-def _mesh_argv(cfg) -> list[str]:
-    out = []
-    if cfg.connect:
-        out += ["--connect", ",".join(cfg.connect)]
-    if cfg.prefix:
-        out += ["--prefix", cfg.prefix]
-    if cfg.config_file:
-        out += ["--zenoh-config", cfg.config_file]
-    return out
-
-
 # -- stages --------------------------------------------------------------------------------------
-
-def lmdpgn(argv: list[str]) -> dict:
-    """Run one ``lmdpgn`` command (with ``--json``) in this process; its JSON answer."""
-    from services import cli
-
-    log.info("lmdpgn %s", " ".join(argv))
-    buf = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(buf):
-            code = cli.main(argv)
-    except SystemExit as exc:  # argparse refused the arguments
-        code = exc.code if isinstance(exc.code, int) else 2
-    if code == 3:
-        raise Interrupted(f"`lmdpgn {' '.join(argv[:2])}` stopped early; its checkpoint is kept")
-    if code != 0:
-        raise DemoError(f"`lmdpgn {' '.join(argv)}` exited with {code} (its message is above)")
-    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
-    try:
-        return json.loads(lines[-1]) if lines else {}
-    except json.JSONDecodeError:
-        return {}
-
 
 @dataclass
 class Workspace:
@@ -373,8 +341,6 @@ def choose_student(profile: Profile, ws: Workspace, session, cfg, train_seed: in
     Each seed's weights are kept as ``student-mlp.seed-{seed}.pt``; the chosen one is copied to
     ``student-mlp.pt`` (the student service reloads it) and the choice written beside it.
     """
-    import dataclasses
-
     from protocol import keys
     from protocol.evaluate import ScoreRequest
     from services.core.seeds import selection_seed
@@ -407,43 +373,66 @@ def choose_student(profile: Profile, ws: Workspace, session, cfg, train_seed: in
     return tried, chosen
 
 
-def train_workspace(profile: Profile, ws: Workspace, mesh: list[str], stages: Stages, session, cfg,
-                    train_seed: int = 0) -> None:
-    """Embedding, invariance, teacher, data set, student of one workspace: reused or (re)trained."""
-    common = ["--workspace", ws.name, "--data-dir", ws.data_dir, "--json", *mesh]
-    seed = str(train_seed)
-    with stages.stage(f"{ws.name}: embedding") as say:
-        if embedding_matches(profile, ws, train_seed):
-            say(f"reused {ws.path('models', ws.name)}/{{fpv,lmd}}.pt")
-        else:
-            r = lmdpgn(["train", "embedding", *common, "--fpv-seed", seed, "--lmd-seed", seed, "--fpv-backbone", profile.fpv_backbone,
-                        "--fpv-image-size", str(profile.fpv_size), *profile.embedding_args])
-            say(f"trained: FPV top-1 {r.get('fpv_top1', float('nan')):.3f} (cell {r.get('fpv_cell_top1', float('nan')):.3f}), "
-                f"LMD top-1 {r.get('lmd_top1', float('nan')):.3f}")
-    if profile.invariance_places:
-        with stages.stage(f"{ws.name}: invariance") as say:
-            r = lmdpgn(["embed", "invariance", "--workspace", ws.name, "--places", str(profile.invariance_places), "--json", *mesh])
-            say(f"phi agrees across 12 headings at {100 * r.get('agree_rate', float('nan')):.1f}% of {r.get('places')} places")
-    with stages.stage(f"{ws.name}: teacher") as say:
-        if teacher_matches(ws, train_seed):
-            say(f"reused {ws.teacher} (trained on the classifier on disk)")
-        else:
-            r = lmdpgn(["train", "teacher", *common, "--seed", seed, "--fpv-size", str(profile.fpv_size), *profile.teacher_args])
-            say(f"trained: {r.get('episodes')} episodes, {r.get('centres')} centres")
-        ws.curve(teacher_run(ws))
-    with stages.stage(f"{ws.name}: distill") as say:
-        state = kd_state(profile, ws, train_seed)
-        if state == "fresh":
-            say(f"reused {ws.samples}")
-        else:
-            if state == "stale":
-                aside = ws.samples.with_name(f"samples.stale-{int(time.time())}.npz")
-                ws.samples.rename(aside)
-                log.info("the data set of %s is older than its teacher or its LMD classifier: moved to %s", ws.name, aside)
-            r = lmdpgn(["distill", *common, "--seed", seed, "--episodes", str(profile.distill_episodes),
-                        "--fpv-size", str(profile.fpv_size)])
-            say(f"{r.get('raw_samples')} samples ({r.get('merged_samples')} merged) from {r.get('episodes')} episodes"
-                + (" (the stale one moved aside)" if state == "stale" else ""))
+def _job(result: dict, what: str) -> dict:
+    """A job's result, or Interrupted when a signal stopped it (its checkpoint is kept)."""
+    if result.get("interrupted"):
+        raise Interrupted(f"{what} stopped early; its checkpoint is kept")
+    return result
+
+
+def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cfg, train_seed: int = 0) -> None:
+    """Embedding, invariance, teacher, data set, student of one workspace: reused or (re)trained,
+    each by its job on the mesh (the functions ``lmdpgn train``, ``embed`` and ``distill`` call)."""
+    from services.distill import collect, rollouts
+    from services.embedding import jobs as embedding_jobs
+    from services.embedding import train_fpv, train_lmd
+    from services.mesh.retry import ServiceLost
+    from services.teacher import jobs as teacher_jobs
+    from services.teacher import train as teacher_train
+
+    where = dict(workspace=ws.name, data_dir=ws.data_dir, seed=train_seed)
+    try:
+        with stages.stage(f"{ws.name}: embedding") as say:
+            if embedding_matches(profile, ws, train_seed):
+                say(f"reused {ws.path('models', ws.name)}/{{fpv,lmd}}.pt")
+            else:
+                fpv = dataclasses.replace(train_fpv.Config(**where, backbone=profile.fpv_backbone, image_size=profile.fpv_size),
+                                          **dict(profile.fpv_overrides))
+                lmd = dataclasses.replace(train_lmd.Config(**where), **dict(profile.lmd_overrides))
+                log.info("training the classifiers of %s: %s, %s", ws.name, fpv, lmd)
+                r = embedding_jobs.train_embedding(session, fpv, lmd, cfg.prefix)
+                say(f"trained: FPV top-1 {r['fpv_top1']:.3f} (cell {r['fpv_cell_top1']:.3f}), LMD top-1 {r['lmd_top1']:.3f}")
+        if profile.invariance_places:
+            with stages.stage(f"{ws.name}: invariance") as say:
+                r = embedding_jobs.invariance(session, ws.name, profile.invariance_places, noise=False, prefix=cfg.prefix)
+                say(f"phi agrees across 12 headings at {100 * r['agree_rate']:.1f}% of {r['places']} places")
+        with stages.stage(f"{ws.name}: teacher") as say:
+            if teacher_matches(ws, train_seed):
+                say(f"reused {ws.teacher} (trained on the classifier on disk)")
+            else:
+                config = dataclasses.replace(teacher_train.Config(**where, fpv_size=profile.fpv_size),
+                                             **dict(profile.teacher_overrides))
+                log.info("training the teacher of %s: %s", ws.name, config)
+                r = _job(teacher_jobs.train_teacher(session, config, cfg.prefix, show_progress=False),
+                         f"the teacher of {ws.name}")
+                say(f"trained: {r['episodes']} episodes, {r['centres']} centres")
+            ws.curve(teacher_run(ws))
+        with stages.stage(f"{ws.name}: distill") as say:
+            state = kd_state(profile, ws, train_seed)
+            if state == "fresh":
+                say(f"reused {ws.samples}")
+            else:
+                if state == "stale":
+                    aside = ws.samples.with_name(f"samples.stale-{int(time.time())}.npz")
+                    ws.samples.rename(aside)
+                    log.info("the data set of %s is older than its teacher or its LMD classifier: moved to %s", ws.name, aside)
+                config = rollouts.Config(**where, episodes=profile.distill_episodes, fpv_size=profile.fpv_size)
+                log.info("collecting the data set of %s: %s", ws.name, config)
+                r = _job(collect.run_collection(session, config, cfg.prefix, show_progress=False), f"the transfer module of {ws.name}")
+                say(f"{r['raw_samples']} samples ({r['merged_samples']} merged) from {r['episodes']} episodes"
+                    + (" (the stale one moved aside)" if state == "stale" else ""))
+    except ServiceLost as exc:
+        raise DemoError(f"{ws.name}: {exc}; every finished artefact stays, run the demo again to go on") from None
     with stages.stage(f"{ws.name}: student") as say:
         run = student_run(ws)
         if run:
@@ -551,13 +540,12 @@ def main(cfg, opts: Options) -> int:
             started = True
             processes.up(cfg, list(opts.workspaces), timeout=opts.start_timeout_s, run_dir=run_dir, services=plan)
             say(", ".join(names))
-        mesh = _mesh_argv(cfg)
         spaces = [Workspace(w, opts.data_dir) for w in ws_names]
         entries, trajectories, maps = [], {}, {}
         session = open_session(cfg)
         try:
             for ws in spaces:
-                train_workspace(profile, ws, mesh, stages, session, cfg, opts.train_seed)
+                train_workspace(profile, ws, stages, session, cfg, opts.train_seed)
             from protocol import keys
             from protocol.sim import InfoRequest
             from services.evaluate.pictures import MapView
@@ -583,8 +571,9 @@ def main(cfg, opts: Options) -> int:
         with stages.stage("report") as say:
             out = report.write_report(opts.runs_dir, entries, maps=maps, trajectories=trajectories,
                                       curves=[c for ws in spaces for c in ws.curves], stages=stages.done,
-                                      about={"profile": profile.name, "seed": opts.seed, "train_seed": opts.train_seed, "episodes": opts.episodes,
-                                             "step_limit": TEST_STEP_LIMIT, "data_dir": opts.data_dir})
+                                      about={"profile": profile.name, "seed": opts.seed, "train_seed": opts.train_seed,
+                                             "episodes": opts.episodes, "step_limit": TEST_STEP_LIMIT,
+                                             "data_dir": opts.data_dir})
             say(f"{out / 'report.md'} ({Path(opts.runs_dir) / 'latest'} links it)")
         print("\n" + report.table_i_markdown(entries), flush=True)
     except KeyboardInterrupt as exc:

@@ -14,7 +14,8 @@ import yaml
 import zenoh
 
 from protocol import keys
-from services.cli import _cfg, build_parser
+from services.cli import build_parser
+from services.cli.common import mesh_config
 from services.mesh import secure, table
 from services.mesh.config import MeshConfig, zenoh_config
 from tests.secure.conftest import STUDENTS, make_certs
@@ -166,12 +167,12 @@ def test_the_plain_profile_is_the_default(monkeypatch):
 ])
 def test_each_command_presents_its_own_principal(argv, principal, monkeypatch):
     monkeypatch.delenv("LMDPGN_PRINCIPAL", raising=False)
-    assert _cfg(build_parser().parse_args(argv)).principal == principal
+    assert mesh_config(build_parser().parse_args(argv)).principal == principal
 
 
 def test_a_service_presents_its_own_credentials_whatever_LMDPGN_PRINCIPAL_says(monkeypatch):
     monkeypatch.setenv("LMDPGN_PRINCIPAL", "student-mlp")
-    assert _cfg(build_parser().parse_args(["serve", "oracle"])).principal == "oracle"
+    assert mesh_config(build_parser().parse_args(["serve", "oracle"])).principal == "oracle"
 
 
 # -- deploy/compose.yaml ----------------------------------------------------------------------

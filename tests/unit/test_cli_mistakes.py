@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from services import cli
+from services.cli import mesh as cli_mesh
 from services.core.configs import parse_config
 from services.mesh import processes
 from services.mesh.config import MeshConfig, MeshUnreachable, open_session
@@ -218,7 +219,7 @@ def test_up_with_a_misspelt_workspace_says_so_before_starting_anything(capsys):
 
 
 def test_serve_with_an_unknown_workspace_is_one_sentence_and_exit_code_2(monkeypatch, capsys):
-    monkeypatch.setattr(cli, "_name_process", lambda service: None)  # this is pytest's process: keep its name
+    monkeypatch.setattr(cli_mesh, "name_process", lambda service: None)  # this is pytest's process: keep its name
     code, line = run(["serve", "sim", "--workspace", "hose", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
     assert code == 2 and line.startswith("lmdpgn: unknown workspace 'hose'")
 

@@ -1,0 +1,100 @@
+"""``lmdpgn eval``: score a planner through the evaluator, or in this process."""
+
+from __future__ import annotations
+
+import sys
+
+from protocol.limits import MAX_EPISODES, MAX_EVAL_EPISODE_STEPS, MAX_EVAL_STEP_LIMIT, MAX_FPV_SIZE, MIN_FPV_SIZE
+from services.cli.common import (
+    SEED,
+    UsageError,
+    add_data_dir,
+    add_json,
+    add_workspace,
+    check_served,
+    float_range,
+    int_range,
+    mesh_args,
+    mesh_config,
+    mesh_session,
+    planner_name,
+    print_result,
+)
+
+
+def run_eval(a):
+    """Score a planner through ``eval/{ws}/score`` when an evaluator is live, else in this process
+    (the same episodes either way); ``--json`` prints the fields of ``episodes.JSON_FIELDS``."""
+    from protocol import keys
+    from protocol.evaluate import ScoreRequest
+    from services.evaluate.episodes import JSON_FIELDS, PlannerFailed, evaluate, make_planner
+    from services.mesh.runtime import alive, ask
+
+    if a.episodes * a.step_limit > MAX_EVAL_EPISODE_STEPS:
+        raise UsageError(f"--episodes x --step-limit = {a.episodes} x {a.step_limit} is over the {MAX_EVAL_EPISODE_STEPS} "
+                         "episode-steps one evaluation may take; ask for fewer episodes or steps")
+    try:
+        req = ScoreRequest(planner=a.planner, episodes=a.episodes, seed=a.seed, step_limit=a.step_limit, fpv_size=a.fpv_size)
+    except ValueError as exc:
+        raise UsageError(f"eval: {' '.join(str(exc).split())}") from None
+    prefix = mesh_config(a).prefix
+    with mesh_session(a) as session:
+        # the workspace is checked where this process drives the simulator: through the evaluator, the
+        # evaluator says what is missing, and a principal that may only ask it (a student) may not ask sim/
+        if not a.in_process and alive(session, prefix, "evaluate", timeout=2.0):
+            from services.mesh.retry import retrying
+
+            # a lost evaluator is asked again (the same request scores the same); what it answers, not_ready
+            # included (a planner that stopped answering), is its verdict
+            reply = retrying(lambda: ask(session, keys.EVAL_SCORE, req, timeout=a.timeout, prefix=prefix, workspace=a.workspace),
+                             "the evaluate service", answers_are_final=True)
+            s = {**reply.model_dump(mode="json", exclude={"trajectories"}), "step_limit": a.step_limit}
+        else:
+            from tqdm import tqdm
+
+            check_served(session, prefix, a.workspace)
+            try:
+                planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size,
+                                       data_dir=a.data_dir)
+            except ValueError as exc:  # a ppo:NAME whose model is not in --data-dir
+                raise UsageError(str(exc)) from None
+            with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
+                try:
+                    s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix,
+                                           progress=bar.update, planner_backoff=None)
+                except PlannerFailed as exc:
+                    print(f"lmdpgn: {exc}", file=sys.stderr)
+                    return 1
+            s["picture"] = None
+    s = {k: s[k] for k in JSON_FIELDS}
+    lo, hi = s["success_ci95"]
+    return print_result(a, s, f"{s['workspace']:<14} {s['planner']:<8} success {100 * s['success_rate']:5.1f}% "
+                   f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {s['spl']:.3f}  final {s['mean_final_distance_m']:.2f} m  "
+                   f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})"
+                   + (f"\n  picture: {s['picture']}" if s["picture"] else ""))
+
+
+def add(sub) -> None:
+    s = sub.add_parser("eval", help="score a planner through the mesh (50 steps, success within 0.25 m)")
+    s.add_argument("--planner", type=planner_name, required=True,
+                   help="random: uniform over safe actions; oracle: the geodesic upper bound; teacher: NNQL from first-person "
+                        "images; student:NAME: any student that answers student/NAME/{ws}/act, ours (mlp) or a foreign one; "
+                        "ppo:NAME: a PPO baseline (lmdpgn train ppo), run in the evaluator's process")
+    add_workspace(s, "a workspace a simulator on the mesh serves (`lmdpgn status`)")
+    s.add_argument("--episodes", type=int_range(1, MAX_EPISODES), default=100,
+                   help=f"test episodes, the simulator's seeded starts (default 100, 1..{MAX_EPISODES})")
+    s.add_argument("--seed", type=SEED, default=0, help="seed of the starts and of the random planner (default 0, 0..2^63-1)")
+    s.add_argument("--step-limit", type=int_range(1, MAX_EVAL_STEP_LIMIT), default=50,
+                   help=f"steps per episode (default 50, the paper's; 1..{MAX_EVAL_STEP_LIMIT}; episodes x steps at most "
+                        f"{MAX_EVAL_EPISODE_STEPS})")
+    s.add_argument("--fpv-size", type=int_range(MIN_FPV_SIZE, MAX_FPV_SIZE), default=64,
+                   help=f"teacher: side of its first-person images, pixels (default 64, {MIN_FPV_SIZE}..{MAX_FPV_SIZE}; 224 in "
+                        "the paper profile)")
+    s.add_argument("--in-process", action="store_true", help="score here even when an evaluator (alive/evaluate/*) is up")
+    add_data_dir(s, "ppo:NAME scored in process: the folder of models/{ws}/ppo-NAME.zip (an evaluator on the mesh reads "
+                    "its own; default data)")
+    s.add_argument("--timeout", type=float_range(1, 86400), default=1800.0,
+                   help="seconds to wait for the evaluator's answer (default 1800, 1..86400)")
+    add_json(s, "print one JSON object (fields: README, \"Scores for scripts\")")
+    mesh_args(s)
+    s.set_defaults(fn=run_eval)
