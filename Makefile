@@ -62,17 +62,21 @@ status: $(STAMP)
 schema: $(STAMP)
 	$(BIN)/lmdpgn schema
 
+# every timing script of benchmarks/timings/, one after the other (the experiments, run by hand,
+# are in benchmarks/experiments/)
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_mesh.py
-	$(BIN)/python benchmarks/bench_tls.py
-	$(BIN)/python benchmarks/bench_core.py
-	$(BIN)/python benchmarks/bench_sim.py
-	$(BIN)/python benchmarks/bench_embedding.py
-	$(BIN)/python benchmarks/bench_nnql.py
-	$(BIN)/python benchmarks/bench_teacher.py
-	$(BIN)/python benchmarks/bench_load.py
-	$(BIN)/python benchmarks/bench_student.py
-	$(BIN)/python benchmarks/bench_replicas.py
+	$(BIN)/python -m benchmarks.timings.bench_mesh
+	$(BIN)/python -m benchmarks.timings.bench_tls
+	$(BIN)/python -m benchmarks.timings.bench_core
+	$(BIN)/python -m benchmarks.timings.bench_sim
+	$(BIN)/python -m benchmarks.timings.bench_render
+	$(BIN)/python -m benchmarks.timings.bench_embedding
+	$(BIN)/python -m benchmarks.timings.bench_nnql
+	$(BIN)/python -m benchmarks.timings.bench_teacher
+	$(BIN)/python -m benchmarks.timings.bench_load
+	$(BIN)/python -m benchmarks.timings.bench_student
+	$(BIN)/python -m benchmarks.timings.bench_replicas
+	$(BIN)/python -m benchmarks.timings.bench_gym
 
 clean: down
 	rm -rf $(VENV) run build *.egg-info .pytest_cache .hypothesis

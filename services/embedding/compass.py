@@ -18,7 +18,7 @@ alike; what no hand-made rule chose stably is the quadrant k of ``phi = a0 + 90 
   learn their cells: at run time only the local map goes in.
 
 Frames: ``a0``, phi in degrees, counter-clockwise, robot frame (lmd.py's convention); psi is the
-world heading, degrees counter-clockwise from +x. Measured in benchmarks/measure_frames.py
+world heading, degrees counter-clockwise from +x. Measured in benchmarks/experiments/measure_frames.py
 (``stability --compass``).
 """
 

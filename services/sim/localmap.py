@@ -31,7 +31,7 @@ ray hits is seen, the cells behind it are not. Visible free cells show
 and the grid border stay black. Visibility depends on the position only, not on the heading.
 A robot on exact multiples of 0.1 m puts pixel centres on cell boundaries, where the cell
 chosen is up to float32 rounding (speckle along walls); generic poses do not have this.
-Measured (benchmarks/bench_render.py, apartment, batch 64, one core): about 70 us per 51x51 map,
+Measured (benchmarks/timings/bench_render.py, apartment, batch 64, one core): about 70 us per 51x51 map,
 of which the 23,040 visibility rays are about 50 us.
 
 Noise (``LocalMapNoise``, docs/design.md §2): the whole map, visibility included, is rendered from

@@ -37,7 +37,7 @@ the largest free square of cells centred on the current cell (its size from a ch
 distance transform of the free space, computed once per workspace), so a step crosses open
 space in one jump and degrades to an exact cell-by-cell DDA next to walls. No Python loop runs
 per ray or per pixel; the loops are over traversal steps (about 25 on the built-in worlds) and
-over chunks of ``CHUNK_PIXELS`` pixels. Measured (benchmarks/bench_render.py, apartment, batch
+over chunks of ``CHUNK_PIXELS`` pixels. Measured (benchmarks/timings/bench_render.py, apartment, batch
 64, one core of this machine): about 40 us per 64x64 image and 320-350 us per 224x224 image.
 
 Per-workspace tables are cached by identity of the Workspace and of its arrays: treat the

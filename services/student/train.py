@@ -91,7 +91,7 @@ def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray,
     """Fit the MLP on (lmd (N, D), canonical target (N, 13), canonical safe (N, 13)); save it."""
     # Adam's squared-gradient averages drift into subnormal floats after a few epochs, and the CPU
     # takes them slowly: measured 1.1 -> 2.8 s an epoch from epoch 7 on (apartment, 3,406 samples,
-    # 0.7M subnormal state values), flat at 1.05 s flushed (benchmarks/bench_student.py). Process-wide, so
+    # 0.7M subnormal state values), flat at 1.05 s flushed (benchmarks/timings/bench_student.py). Process-wide, so
     # restored (to torch's default) for whatever the process runs next.
     torch.set_flush_denormal(True)
     try:
@@ -116,7 +116,7 @@ def _train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray
     val, tr = order[:n_val], order[n_val:]
     model = build_mlp(x.shape[1], n_out=y.shape[1])
     # fused: the same Adam in one kernel; measured 30 -> 10 ms a step for the 600-input MLP at
-    # batch 32 on one thread (benchmarks/bench_student.py, this 2-core CPU): the per-tensor loop dominated
+    # batch 32 on one thread (benchmarks/timings/bench_student.py, this 2-core CPU): the per-tensor loop dominated
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
     name = run_name(config)
     run_dir = Path(config.data_dir) / "runs" / name

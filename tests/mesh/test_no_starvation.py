@@ -3,7 +3,7 @@ request on another endpoint of the same service answers within 50 ms of its usua
 measured in the same test (the median of its round trips before, against the median while the
 heavy one is in its handler).
 
-How each service keeps it (measured in ``benchmarks/bench_load.py`` too):
+How each service keeps it (measured in ``benchmarks/timings/bench_load.py`` too):
 - simulator: the episode table's lock is held for the table alone; rendering (numpy and OpenCV,
   which release the GIL) runs outside it, so a step never waits for a render or a reset's images;
 - oracle: each workspace is learnt under a lock of its own, and each endpoint answers with

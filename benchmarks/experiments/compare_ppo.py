@@ -2,15 +2,15 @@
 PPO baseline from first-person images and from local maps, success against the simulator steps
 spent in training, on the same test starts.
 
-    python benchmarks/compare_ppo.py --workspaces apartment office house --budgets 1e4 1e5 1e6 \\
+    python -m benchmarks.experiments.compare_ppo --workspaces apartment office house --budgets 1e4 1e5 1e6 \\
         --data-dir /tmp/ppo/data --models-dir data
 
 1. PPO: for each workspace, observation (``fpv``, ``local_map``) and budget, ``services.ppo.train``
    with its default Config into ``--data-dir`` as ``ppo-{observation}-1e{k}`` (a model already there
    with the same settings is reused, with the wall time it recorded; ``--no-train`` scores only
    what is there and says what is missing).
-2. A mesh of its own (router on a free loopback port, a prefix of its own, logs in
-   ``{data-dir}/compare/run/``): simulator, oracle, embedding, teacher and student serving
+2. A mesh of its own (benchmarks/harness.py ``mesh_processes``: router on a free loopback port, a
+   prefix of its own, logs in ``{data-dir}/compare/run/``): simulator, oracle, embedding, teacher and student serving
    ``--models-dir`` read-only (the teacher, the student and their classifiers are the ones trained
    there; nothing is retrained or written there).
 3. Every planner scored by the evaluator (``services.evaluate.episodes.evaluate``, what ``lmdpgn
@@ -18,7 +18,8 @@ spent in training, on the same test starts.
    README), 50 steps: random, teacher, student:mlp, and every ppo:NAME.
 4. A table (markdown, printed), ``compare.json`` and ``compare.csv`` and one figure
    ``compare.png`` (success with its 95% interval against training steps, log scale) in
-   ``{data-dir}/compare/``.
+   ``{data-dir}/compare/``; what it printed, the table as markdown, as a results page (``--out``,
+   default docs/results/compare_ppo.md).
 
 Simulator steps spent in training: the teacher's transitions (its metadata); the student's are the
 teacher's plus the distillation's (one step per raw sample: the transfer module's rollouts); PPO's
@@ -40,14 +41,13 @@ import logging
 import math
 import os
 import shutil
-import socket
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchmarks import harness, page
 
+TITLE = "PPO against the NNQL teacher and its student, by simulator steps in training"
 OBSERVATIONS = ("fpv", "local_map")
 COMPARED = ("seed", "steps", "observation", "n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma",
             "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "success_bonus", "collision_penalty",
@@ -125,32 +125,6 @@ def lead_costs(models_dir: Path, ws: str) -> dict:
                         "detail": f"teacher {t_steps} + distillation {kd_steps} ({kd['episodes']} rollouts); "
                                   f"student training {s_s:.0f} s (distillation's time not recorded)"},
     }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_mesh(workspaces: list[str], models_dir: Path, run_dir: Path):
-    """Router, sim, oracle, embedding, teacher and student of models_dir on a free loopback port.
-
-    The processes run in run_dir (the simulator's geodesic cache is relative: it goes there)."""
-    from services.mesh import processes
-    from services.mesh.config import MeshConfig
-
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{free_port()}"], prefix=f"cmp{os.getpid()}")
-    wanted = ("sim", "oracle", "embedding", "teacher", "student")
-    plan = [p for p in processes.default_services(workspaces, str(models_dir)) if p[0] in wanted]
-    run_dir.mkdir(parents=True, exist_ok=True)
-    here = os.getcwd()
-    os.chdir(run_dir)
-    try:
-        processes.up(cfg, workspaces, timeout=180.0, run_dir=run_dir, services=plan)
-    finally:
-        os.chdir(here)
-    return cfg, ["router"] + [p[0] for p in plan]
 
 
 def measure_distill(cfg, workspaces: list[str], models_dir: Path, scratch: Path) -> dict[str, dict]:
@@ -258,7 +232,8 @@ def main() -> int:
                     help="PPO budgets, environment steps (default 1e4 1e5 1e6)")
     ap.add_argument("--observations", nargs="+", choices=OBSERVATIONS, default=list(OBSERVATIONS))
     ap.add_argument("--data-dir", type=Path, default=Path("/tmp/ppo/data"), help="PPO models, runs and the comparison go here")
-    ap.add_argument("--models-dir", type=Path, default=ROOT / "data", help="the trained teacher, student and classifiers (read only)")
+    ap.add_argument("--models-dir", type=Path, default=harness.ROOT / "data",
+                    help="the trained teacher, student and classifiers (read only)")
     ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200, as the README)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the test starts (default 1, as the README)")
     ap.add_argument("--no-train", action="store_true", help="score only the PPO models already in --data-dir")
@@ -266,6 +241,7 @@ def main() -> int:
                     help="time the distillation by running it again into a scratch folder (the student's wall time)")
     ap.add_argument("--skip", nargs="*", default=[], metavar="WS:OBS:STEPS",
                     help="budgets not to train or score (e.g. house:fpv:1e6), reported as not run")
+    page.add_out_option(ap, "compare_ppo")
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     data_dir, models_dir = a.data_dir.resolve(), a.models_dir.resolve()
@@ -275,6 +251,11 @@ def main() -> int:
     for s in a.skip:
         ws, obs, steps = s.split(":")
         skip.add((ws, obs, budget(steps)))
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.compare_ppo") as shown:
+        return run(a, data_dir, models_dir, skip, shown)
+
+
+def run(a: argparse.Namespace, data_dir: Path, models_dir: Path, skip: set, shown: page.Page) -> int:
     t0 = time.monotonic()
     print(f"PPO models in {data_dir}; teacher and student from {models_dir} (read only)", flush=True)
     ppo: dict[str, list[dict]] = {}
@@ -291,14 +272,12 @@ def main() -> int:
                 else:
                     ppo.setdefault(ws, []).append(meta)
     out_dir = data_dir / "compare"
-    from services.mesh import processes
-
-    cfg, names = start_mesh(a.workspaces, models_dir, out_dir / "run")
-    try:
+    # the processes run in the run folder: the simulator's geodesic cache is relative, it goes there
+    with harness.mesh_processes(a.workspaces, ("sim", "oracle", "embedding", "teacher", "student"), data_dir=str(models_dir),
+                                prefix=f"cmp{os.getpid()}", timeout=180.0, run_dir=out_dir / "run") as mesh:
+        cfg = mesh.config()
         distill = measure_distill(cfg, a.workspaces, models_dir, out_dir / "kd-scratch") if a.measure_distill else {}
         scores = score_all(cfg, a.workspaces, ppo, data_dir, a.episodes, a.seed)
-    finally:
-        processes.down(out_dir / "run", names=names)
     rows = []
     for ws in a.workspaces:
         costs = lead_costs(models_dir, ws)
@@ -337,7 +316,7 @@ def main() -> int:
             w.writerow({**{k: r[k] for k in w.fieldnames if k in r}, "ci_low": r["success_ci95"][0], "ci_high": r["success_ci95"][1]})
     figure(rows, a.workspaces, out_dir / "compare.png", a.episodes)
     print()
-    print(table(rows))
+    shown.markdown(table(rows))
     if not_run:
         print(f"\nnot run: {', '.join(not_run)}")
     print(f"\n{out_dir}/compare.{{json,csv,png}}; {time.monotonic() - t0:.0f} s in all")

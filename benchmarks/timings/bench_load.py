@@ -2,11 +2,12 @@
 ``sim/{ws}/step``, ``teacher/{ws}/ranks`` and ``student/mlp/{ws}/act``, beside one client on
 the same endpoint in the same run (issue 10).
 
-Everything runs here, on a free loopback port: a router and the six services (sim, oracle,
-embedding, teacher, student) each in a process of its own, serving tiny models made in a
-temporary folder first (a 32 px FPV classifier and an LMD classifier trained for one epoch on one
-image per class, a teacher table of 2,048 hand-made centres, an untrained student MLP: the
-costs of the mesh, not of big networks). The clients are threads of this process, each with its
+Everything runs here, on a free loopback port: a router and the services (sim, oracle,
+embedding, teacher, student), each a process of its own as ``make up`` starts them
+(benchmarks/harness.py ``mesh_processes``), serving tiny models made in a temporary folder
+first (a 32 px FPV classifier and an LMD classifier trained for one epoch on one image per
+class, a teacher table of 2,048 hand-made centres, an untrained student MLP: the costs of the
+mesh, not of big networks). The clients are threads of this process, each with its
 own Zenoh session, each sending its next request as soon as the last is answered:
 
 - distance: one pose;
@@ -22,17 +23,12 @@ throughput (requests/s); then the ratios 8 clients / 1 client; then one client's
 alone and while another client asks the largest render the limits allow, over and over (no
 starvation, issue 10 item 4). Every error is counted, and the run exits 1 if there was any.
 
-    .venv/bin/python benchmarks/bench_load.py [--seconds 30] [--clients 8]
+    python -m benchmarks.timings.bench_load [--seconds 30] [--clients 8] [--endpoints ...]
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
-import multiprocessing as mp
-import os
-import socket
-import sys
 import tempfile
 import threading
 import time
@@ -40,56 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import harness
 
 WS = "apartment"
 PREFIX = "benchload"
 ENDPOINTS = ("oracle/distance", "sim/step", "teacher/ranks", "student/act")
+SERVICES = ("sim", "oracle", "embedding", "teacher", "student")
+"""the services of the mesh under load (rows of services/mesh/table.py)"""
 TEACHER_CENTRES = 2048
 FPV_SIZE = 32
 """first-person side of the tiny classifier, pixels"""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-# -- the mesh --------------------------------------------------------------------------------------
-
-def _router(endpoint: str) -> None:
-    from services.mesh.config import MeshConfig, open_session
-    from services.mesh.runtime import wait_for_signal
-
-    session = open_session(MeshConfig(listen=[endpoint], prefix=PREFIX), mode="router")
-    wait_for_signal()
-    session.close()
-
-
-def _service(name: str, endpoint: str, data_dir: str) -> None:
-    """One service, wired by its own ``main`` (ends on SIGTERM), in the temporary folder: the
-    simulator and the oracle cache geodesic fields under ``data/geodesic`` of their folder."""
-    logging.basicConfig(level=logging.WARNING)
-    os.chdir(data_dir)
-    from services.mesh.config import MeshConfig
-
-    cfg = MeshConfig(connect=[endpoint], prefix=PREFIX)
-    if name == "sim":
-        from services.sim.service import main
-        main(cfg, [WS])
-    elif name == "oracle":
-        from services.oracle.service import main
-        main(cfg)
-    elif name == "embedding":
-        from services.embedding.service import main
-        main(cfg, data_dir=data_dir)
-    elif name == "teacher":
-        from services.teacher.service import main
-        main(cfg, data_dir=data_dir)
-    elif name == "student":
-        from services.student.service import main
-        main(cfg, name="mlp", data_dir=data_dir)
 
 
 def make_models(data_dir: Path) -> None:
@@ -228,8 +184,7 @@ def run_phase(cfg, endpoint: str, clients: int, seconds: float, inputs: dict) ->
     rt = np.array([t for ts in times for t in ts])
     errs = [e for es in errors for e in es]
     return {"endpoint": endpoint, "clients": clients, "requests": int(rt.size), "errors": len(errs), "first_error": errs[0] if errs else "",
-            "p50_ms": float(np.percentile(rt, 50) * 1e3) if rt.size else float("nan"),
-            "p99_ms": float(np.percentile(rt, 99) * 1e3) if rt.size else float("nan"),
+            "p50_ms": harness.percentile(rt, 50, harness.MS), "p99_ms": harness.percentile(rt, 99, harness.MS),
             "per_s": rt.size / wall}
 
 
@@ -295,67 +250,41 @@ def main() -> int:
     args = ap.parse_args()
     if args.seconds <= 0 or args.clients < 1:
         ap.error("--seconds must be > 0 and --clients >= 1")
-    from services.mesh.config import MeshConfig, MeshUnreachable, open_session
-    from services.mesh.runtime import wait_for
-
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    cfg = MeshConfig(connect=[endpoint], prefix=PREFIX)
-    ctx = mp.get_context("spawn")
-    procs = []
     with tempfile.TemporaryDirectory(prefix="bench_load_") as tmp:
         t0 = time.perf_counter()
         make_models(Path(tmp))
         print(f"tiny models made in {time.perf_counter() - t0:.0f} s in {tmp}", flush=True)
-        try:
-            procs.append(ctx.Process(target=_router, args=(endpoint,), daemon=True))
-            procs[-1].start()
-            session = None
-            deadline = time.monotonic() + 60.0
-            while session is None:  # the router must listen before a service connects
-                try:
-                    session = open_session(cfg)
-                except MeshUnreachable:
-                    if time.monotonic() > deadline or not procs[0].is_alive():
-                        raise
-                    time.sleep(0.2)
-            for name in ("sim", "oracle", "embedding", "teacher", "student"):
-                procs.append(ctx.Process(target=_service, args=(name, endpoint, tmp), daemon=True))
-                procs[-1].start()
-            wait_for(session, ["sim", "oracle", "embedding", "teacher", "student"], timeout=120.0, prefix=PREFIX)
-            session.close()
-            inputs = inputs_for_clients()
-            rows = []
-            print(f"{'endpoint':<16} {'clients':>7} {'requests':>8} {'errors':>6} {'p50_ms':>8} {'p99_ms':>8} {'req/s':>8}", flush=True)
-            for ep in args.endpoints:
-                for n in (1, args.clients):
-                    r = run_phase(cfg, ep, n, args.seconds, inputs)
-                    rows.append(r)
-                    print(f"{ep:<16} {n:>7} {r['requests']:>8} {r['errors']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
-                          f"{r['per_s']:>8.1f}", flush=True)
-                    if r["errors"]:
-                        print(f"  first error: {r['first_error']}", flush=True)
-            print(f"\nratios, {args.clients} clients / 1 client ({args.seconds:g} s each):")
-            print(f"{'endpoint':<16} {'p50':>6} {'p99':>6} {'req/s':>6}")
-            for one, many in zip(rows[::2], rows[1::2]):
-                print(f"{one['endpoint']:<16} {many['p50_ms'] / one['p50_ms']:>6.2f} {many['p99_ms'] / one['p99_ms']:>6.2f} "
-                      f"{many['per_s'] / one['per_s']:>6.2f}")
-            alone, during, renders = starvation(cfg, args.seconds, inputs)
-            print(f"\nsim/step, one client, while another renders the largest render ({renders} answered in {args.seconds:g} s):")
-            print(f"{'':<16} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
-            for label, rt in (("alone", alone), ("during renders", during)):
-                print(f"{label:<16} {np.percentile(rt, 50) * 1e3:>8.2f} {np.percentile(rt, 99) * 1e3:>8.2f} {rt.max() * 1e3:>8.1f}")
-            total_errors = sum(r["errors"] for r in rows)
-            print(f"errors: {total_errors}")
-            return 1 if total_errors else 0
-        finally:
-            for p in reversed(procs):
-                if p.is_alive():
-                    p.terminate()
-            for p in reversed(procs):
-                p.join(15)
-                if p.is_alive():
-                    p.kill()
+        with harness.mesh_processes([WS], SERVICES, data_dir=tmp, prefix=PREFIX, timeout=120.0) as mesh:
+            return measure(mesh.config(), args)
 
+
+def measure(cfg, args) -> int:
+    """The phases, the ratios and the starvation check against the running mesh of ``cfg``."""
+    inputs = inputs_for_clients()
+    rows = []
+    print(f"{'endpoint':<16} {'clients':>7} {'requests':>8} {'errors':>6} {'p50_ms':>8} {'p99_ms':>8} {'req/s':>8}", flush=True)
+    for ep in args.endpoints:
+        for n in (1, args.clients):
+            r = run_phase(cfg, ep, n, args.seconds, inputs)
+            rows.append(r)
+            print(f"{ep:<16} {n:>7} {r['requests']:>8} {r['errors']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
+                  f"{r['per_s']:>8.1f}", flush=True)
+            if r["errors"]:
+                print(f"  first error: {r['first_error']}", flush=True)
+    print(f"\nratios, {args.clients} clients / 1 client ({args.seconds:g} s each):")
+    print(f"{'endpoint':<16} {'p50':>6} {'p99':>6} {'req/s':>6}")
+    for one, many in zip(rows[::2], rows[1::2]):
+        print(f"{one['endpoint']:<16} {harness.ratio(many['p50_ms'], one['p50_ms']):>6.2f} "
+              f"{harness.ratio(many['p99_ms'], one['p99_ms']):>6.2f} {harness.ratio(many['per_s'], one['per_s']):>6.2f}")
+    alone, during, renders = starvation(cfg, args.seconds, inputs)
+    print(f"\nsim/step, one client, while another renders the largest render ({renders} answered in {args.seconds:g} s):")
+    print(f"{'':<16} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
+    for label, rt in (("alone", alone), ("during renders", during)):
+        print(f"{label:<16} {harness.percentile(rt, 50, harness.MS):>8.2f} {harness.percentile(rt, 99, harness.MS):>8.2f} "
+              f"{rt.max() * harness.MS:>8.1f}")
+    total_errors = sum(r["errors"] for r in rows)
+    print(f"errors: {total_errors}")
+    return 1 if total_errors else 0
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,11 +1,12 @@
 """Ablations of the teacher's settings through the running mesh (`make up`), by hand:
 
-    python benchmarks/ablate_teacher.py --workspace house --seed 1 --set k=2 --set h=0.1 --set success_bonus=0
+    python -m benchmarks.experiments.ablate_teacher --workspace house --seed 1 --set k=2 --set h=0.1 --set success_bonus=0
 
 Each `--set` is one run: the default train.Config with that one field changed (`--set default` is
 the default itself), trained through the mesh into a scratch folder (never data/models/), then
 scored on the fixed test starts by the table in this process (images embedded by embed/{ws}/fpv),
-so that the served teacher is left alone. One JSON line per run.
+so that the served teacher is left alone. One JSON line per run, also written as a results page
+(``--out``, default docs/results/ablate_teacher.md).
 """
 
 from __future__ import annotations
@@ -13,23 +14,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import page
+from protocol import keys
+from protocol.embedding import FpvEmbedRequest
+from protocol.sim import ObserveSpec
+from services.evaluate.episodes import evaluate
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import ask
+from services.teacher import train
+from services.teacher.jobs import MeshEnv
+from services.teacher.nnql import NNQL
 
-from protocol import keys  # noqa: E402
-from protocol.embedding import FpvEmbedRequest  # noqa: E402
-from protocol.sim import ObserveSpec  # noqa: E402
-from services.evaluate.episodes import evaluate  # noqa: E402
-from services.mesh.config import MeshConfig, open_session  # noqa: E402
-from services.mesh.runtime import ask  # noqa: E402
-from services.teacher import train  # noqa: E402
-from services.teacher.jobs import MeshEnv  # noqa: E402
-from services.teacher.nnql import NNQL  # noqa: E402
+TITLE = "Ablations of the teacher's settings"
 
 
 @dataclasses.dataclass
@@ -62,9 +62,14 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="FIELD=VALUE of train.Config, or 'default'")
     ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
     ap.add_argument("--test-seed", type=int, default=1)
+    page.add_out_option(ap, "ablate_teacher")
     a = ap.parse_args()
     cfg = MeshConfig.from_env()
-    session = open_session(cfg)
+    with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.ablate_teacher"):
+        run(a, cfg, session)
+
+
+def run(a: argparse.Namespace, cfg: MeshConfig, session) -> None:
     fields = {f.name: f for f in dataclasses.fields(train.Config)}
     for setting in a.set or ["default"]:
         over = {}
@@ -80,7 +85,6 @@ def main() -> None:
         print(json.dumps({"workspace": a.workspace, "train_seed": a.seed, "setting": setting, "centres": r["centres"],
                           "transitions": r["transitions"], "train_seconds": round(r["train_seconds"], 1),
                           "success_rate": s["success_rate"], "success_ci95": s["success_ci95"], "spl": s["spl"]}), flush=True)
-    session.close()
 
 
 if __name__ == "__main__":

@@ -1,7 +1,9 @@
 """Oracle success per workspace, in process (50-step episodes from seeded starts).
 
-A measurement run by hand, not a test: ``python benchmarks/measure_oracle.py [NAMES] --episodes 500``.
-It lives here, not in services/oracle/, so that the oracle service never imports the simulator.
+A measurement run by hand, not a test: ``python -m benchmarks.experiments.measure_oracle [NAMES]
+--episodes 500``; what it prints is also written as a results page (``--out``, default
+docs/results/measure_oracle.md). It lives here, not in services/oracle/, so that the oracle
+service never imports the simulator.
 """
 
 from __future__ import annotations
@@ -11,9 +13,12 @@ import time
 
 import numpy as np
 
+from benchmarks import page
 from services.core import geodesic
 from services.oracle.planner import rollout, sample_starts
 from services.sim.workspaces import list_workspaces, load_workspace
+
+TITLE = "Oracle success per workspace, in process"
 
 
 def main() -> None:
@@ -22,7 +27,13 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=500, help="episodes per workspace (default 500)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
     ap.add_argument("--steps", type=int, default=50, help="step limit (default 50)")
+    page.add_out_option(ap, "measure_oracle")
     args = ap.parse_args()
+    with page.results_page(args.out, TITLE, "benchmarks.experiments.measure_oracle"):
+        run(args)
+
+
+def run(args: argparse.Namespace) -> None:
     names = args.workspaces or [n for n, _ in list_workspaces()]
     for name in names:
         ws = load_workspace(name)

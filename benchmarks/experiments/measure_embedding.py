@@ -1,15 +1,16 @@
 """Measure the embedding on the built-in workspaces, with the simulator wired in-process.
 
-    .venv/bin/python benchmarks/measure_embedding.py invariance --workspace apartment
-    .venv/bin/python benchmarks/measure_embedding.py regions --workspace apartment
-    .venv/bin/python benchmarks/measure_embedding.py train --workspace apartment
-    .venv/bin/python benchmarks/measure_embedding.py all
+    python -m benchmarks.experiments.measure_embedding invariance --workspace apartment
+    python -m benchmarks.experiments.measure_embedding regions --workspace apartment
+    python -m benchmarks.experiments.measure_embedding train --workspace apartment
+    python -m benchmarks.experiments.measure_embedding all
 
 ``invariance``: agree rate of the LMD canonical frame over the 12 headings, with and without
 SLAM noise. ``regions``: the same for several reference regions (how the default was chosen).
 ``train``: both classifiers with the default configs, timed from an empty data cache, plus the
 held-out retrieval of the RRE for K in 5, 20, 600 (FPV) and 5, 20, 50 (LMD).
-Results are logged and written as JSON to ``--out`` (default run/bench/embedding.json).
+Results are logged, written as JSON to ``--json-out`` (default run/bench/embedding.json), and
+printed and written as a results page (``--out``, default docs/results/measure_embedding.md).
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,16 +25,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from services.core import motion  # noqa: E402
-from services.embedding import lmd, nets, train_fpv, train_lmd  # noqa: E402
-from services.embedding.artefacts import embed_fpv, load_artefact  # noqa: E402
-from services.embedding.dataset import build_fpv_dataset, build_lmd_dataset, held_out_seed  # noqa: E402
-from services.embedding.invariance import measure_invariance  # noqa: E402
-from services.embedding.places import PlaceGrid, sample_poses_per_class  # noqa: E402
+from benchmarks import page
+from services.core import motion
+from services.embedding import lmd, nets, train_fpv, train_lmd
+from services.embedding.artefacts import embed_fpv, load_artefact
+from services.embedding.dataset import build_fpv_dataset, build_lmd_dataset, held_out_seed
+from services.embedding.invariance import measure_invariance
+from services.embedding.places import PlaceGrid, sample_poses_per_class
 
 log = logging.getLogger("measure_embedding")
+TITLE = "The embedding on the built-in workspaces, in process"
 WORKSPACES = ("apartment", "office", "house")
 
 
@@ -155,7 +155,7 @@ def cmd_train(name: str, fresh: bool = True, threads: int = 2, fpv_over: dict | 
         e_tr, _ = embed_fpv(fa.model, tr.images, k)
         e_va, _ = embed_fpv(fa.model, va.images, k)
         ret[f"fpv_k{k}"] = retrieval(e_tr, tr.labels // 12, e_va, va.labels // 12)
-        # the teacher's view: 600 -> 50 folding, as used by the KD (DESIGN section 4)
+        # the teacher's view: 600 -> 50 folding, as used by the KD (docs/design.md §4)
     from services.core.rre import rre
     from services.embedding.artefacts import predict_proba
     p_tr, p_va = predict_proba(la.model, ltr.images), predict_proba(la.model, lva.images)
@@ -180,11 +180,17 @@ def main(argv=None) -> None:
     ap.add_argument("--workspace", default=None, help="one workspace (default: all three)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cached", action="store_true", help="use ./data instead of a fresh cache")
-    ap.add_argument("--out", default="run/bench/embedding.json")
+    ap.add_argument("--json-out", default="run/bench/embedding.json", metavar="PATH", help="the results as JSON")
     ap.add_argument("--fpv", default="{}", help="JSON overrides of train_fpv.Config")
     ap.add_argument("--lmd", default="{}", help="JSON overrides of train_lmd.Config")
+    page.add_out_option(ap, "measure_embedding")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.measure_embedding", argv):
+        run(a)
+
+
+def run(a: argparse.Namespace) -> None:
     torch.set_num_threads(a.threads)
     names = [a.workspace] if a.workspace else list(WORKSPACES)
     res: dict = {}
@@ -198,10 +204,11 @@ def main(argv=None) -> None:
             r["train"] = cmd_train(n, fresh=not a.cached, threads=a.threads,
                                    fpv_over=json.loads(a.fpv), lmd_over=json.loads(a.lmd))
         res[n] = r
-    out = Path(a.out)
+    out = Path(a.json_out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1, default=float))
     log.info("wrote %s", out)
+    print(json.dumps(res, indent=1, default=float))
 
 
 if __name__ == "__main__":

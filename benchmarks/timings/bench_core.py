@@ -1,32 +1,27 @@
 """Timings of the pure modules that the tests do not time: workspace generation and loading,
-Dijkstra, the bumper's safe mask. Printed only (the machine is shared and noisy).
+Dijkstra, the bumper's safe mask. Printed only (the machine is shared and noisy), best of 3 or 5.
 
-    .venv/bin/python benchmarks/bench_core.py
+    python -m benchmarks.timings.bench_core [--workspaces apartment office ...]
 """
 
 from __future__ import annotations
 
-import time
+import argparse
 
 import numpy as np
 
+from benchmarks.harness import best_of
 from services.core import geodesic, motion
 from services.core.grid import OCCUPIED, Workspace
 from services.sim import generate, workspaces
 
 
-def best_of(fn, n: int = 5) -> float:
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    ap.add_argument("--workspaces", nargs="+", default=None, help="workspaces to time (default: every known one)")
+    a = ap.parse_args()
     print(f"{'workspace':<16} {'load_s':>7} {'dijkstra_s':>10} {'safe_mask_us/pose (batch 256)':>30}")
-    for name, _ in workspaces.list_workspaces():
+    for name in a.workspaces or [n for n, _ in workspaces.list_workspaces()]:
         def load():
             workspaces._load_cached.cache_clear()
             return workspaces.load_workspace(name)
@@ -36,7 +31,7 @@ def main() -> None:
         field = geodesic.distance_field(ws)
         poses = geodesic.StartSampler(ws, field).sample(256, np.random.default_rng(0))
         motion.safe_mask(ws, poses)
-        mask_us = best_of(lambda: motion.safe_mask(ws, poses)) / len(poses) * 1e6
+        mask_us = best_of(lambda: motion.safe_mask(ws, poses), 5) / len(poses) * 1e6
         print(f"{name:<16} {load_s:>7.3f} {dij_s:>10.3f} {mask_us:>30.1f}")
     for name in generate.BUILTINS:
         print(f"generate {name}: {best_of(lambda: generate.generate(name), 3):.3f} s")

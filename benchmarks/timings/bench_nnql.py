@@ -11,23 +11,23 @@ NNQL's time is the whole ``query`` (ranking, exact re-measure of the k chosen, k
 ``update`` at batch 256 (states near existing centres, so no insertion: a mature table) is
 printed too, since it is the trainer's hot path (two queries).
 
-    .venv/bin/python benchmarks/bench_nnql.py
+    python -m benchmarks.timings.bench_nnql [--sizes 1000 10000 100000]
 """
 
 from __future__ import annotations
 
-import os
+from benchmarks import harness
 
 # One BLAS thread for numpy too, so that the baselines and NNQL compare like for like; this has to
 # happen before numpy is imported.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+harness.one_thread()
 
-import time  # noqa: E402
+import argparse  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.harness import best_of, ratio  # noqa: E402
 from protocol.actions import NUM_ACTIONS  # noqa: E402
 from services.teacher.nnql import NNQL, NNQLConfig  # noqa: E402
 
@@ -35,15 +35,6 @@ DIM = 600
 SIZES = [1_000, 10_000, 100_000]
 BATCHES = [1, 256]
 BRUTE_ROWS = 16
-
-
-def best_of(fn, n: int) -> float:
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 def brute(centres: np.ndarray, states: np.ndarray, k: int) -> np.ndarray:
@@ -60,13 +51,16 @@ def matmul(centres: np.ndarray, c2: np.ndarray, states: np.ndarray, k: int) -> n
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    ap.add_argument("--sizes", type=int, nargs="+", default=SIZES, help="table sizes, centres (default 1000 10000 100000)")
+    a = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     cfg = NNQLConfig()
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, dim {DIM}, k {cfg.k}")
     print(f"{'centres':>8} {'batch':>5} {'nnql_ms':>9} {'brute_ms':>10} {'matmul_ms':>10} {'brute/nnql':>10} "
           f"{'matmul/nnql':>11}")
-    for size in SIZES:
+    for size in a.sizes:
         # uniform in [0, 0.02)^600: L2 norms ~0.28, near the embedding's ~0.35
         centres = rng.random((size, DIM), dtype=np.float32) * np.float32(0.02)
         table = NNQL.from_arrays(centres, np.zeros((size, NUM_ACTIONS), np.float32), config=cfg)
@@ -81,7 +75,7 @@ def main() -> None:
             matmul_s = best_of(lambda: matmul(centres, c2, states, cfg.k), reps)
             star = "*" if batch > len(rows) else " "
             print(f"{size:>8} {batch:>5} {nnql_s * 1e3:>9.2f} {brute_s * 1e3:>9.1f}{star} {matmul_s * 1e3:>10.2f} "
-                  f"{brute_s / nnql_s:>10.1f} {matmul_s / nnql_s:>11.2f}")
+                  f"{ratio(brute_s, nnql_s):>10.1f} {ratio(matmul_s, nnql_s):>11.2f}")
         near = centres[rng.integers(0, size, 256)] + np.float32(1e-4)
         safe = np.ones((256, NUM_ACTIONS), bool)
         args = (near, rng.integers(0, NUM_ACTIONS, 256), rng.standard_normal(256), near[::-1].copy(), safe,

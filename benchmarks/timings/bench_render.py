@@ -1,6 +1,6 @@
 """Timings of FPV and local-map rendering (services/sim/render.py, localmap.py).
 
-    .venv/bin/python benchmarks/bench_render.py [--workspace apartment] [--batch 64] [--repeats 7]
+    python -m benchmarks.timings.bench_render [--workspace apartment] [--batch 64] [--repeats 7]
 
 Prints microseconds per image in a batch, the best of ``repeats`` runs, as wall-clock time and
 as this process's CPU time (the latter is steadier on a shared machine). OpenCV is limited to
@@ -85,7 +85,7 @@ def main(workspace: str, batch: int, repeats: int) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     ap.add_argument("--workspace", default="apartment")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=7)

@@ -9,41 +9,35 @@ Where the overhead goes, also printed per size: ``server_us`` is a raw get carry
 request to the runtime's service, minus the raw round trip (the worker-thread hand-off, decode,
 handler, encode on the server); ``codec_us`` is the client's encode + decode measured in process.
 
-    .venv/bin/python benchmarks/bench_mesh.py [--n 2000]
+    python -m benchmarks.timings.bench_mesh [--n 2000]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import socket
-import statistics
 import time
 
 import numpy as np
 
+from benchmarks import harness
+
 SIZES = [100, 10_000, 150_000]
+PREFIX = "bench"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _server(endpoint: str, ready, stop) -> None:
+def _serve(cfg) -> list:
+    """In the child, beside the router: a raw queryable and the runtime's Service."""
     from protocol import keys
     from protocol.common import NDArray
     from protocol.embedding import LmdEmbedReply
-    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.config import open_session
     from services.mesh.runtime import Service
 
-    router = open_session(MeshConfig(listen=[endpoint]), mode="router")
-    cfg = MeshConfig(connect=[endpoint], prefix="bench")
     raw_session = open_session(cfg)
     replies = {n: b"r" * n for n in SIZES}
-    raw_q = raw_session.declare_queryable("bench/raw/*", lambda q: q.reply(q.key_expr, replies[int(str(q.key_expr).rsplit("/", 1)[1])]), complete=True)
-    svc = Service(open_session(cfg), "bench", instance="server", prefix="bench")
+    raw_q = raw_session.declare_queryable(f"{PREFIX}/raw/*", lambda q: q.reply(q.key_expr, replies[int(str(q.key_expr).rsplit("/", 1)[1])]),
+                                          complete=True)
+    svc = Service(open_session(cfg), "bench", instance="server", prefix=PREFIX)
     arrays = {n: NDArray.of(np.zeros(max(1, (n - 60) // 4), dtype=np.float32)) for n in SIZES}
 
     def handler(req, workspace):
@@ -51,41 +45,32 @@ def _server(endpoint: str, ready, stop) -> None:
 
     svc.serve(keys.EMBED_LMD, handler)
     svc.ready()
-    ready.set()
-    stop.wait(600)
-    svc.close()
-    raw_q.undeclare()
-    raw_session.close()
-    router.close()
+    return [raw_session, raw_q, svc]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and path")
     n = ap.parse_args().n
+    with harness.router_in_child(_serve, prefix=PREFIX) as mesh, mesh.session(["bench"]) as session:
+        run(session, n)
+
+
+def run(session, n: int) -> None:
     from protocol import keys
     from protocol.codec import decode, encode
     from protocol.common import Image, NDArray
     from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
-    from services.mesh.config import MeshConfig, open_session
     from services.mesh.runtime import call
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(endpoint, ready, stop), daemon=True)
-    proc.start()
-    if not ready.wait(60):
-        raise SystemExit("bench server did not start")
-    session = open_session(MeshConfig(connect=[endpoint], prefix="bench"))
     print(f"{'payload':>8} {'raw_us':>8} {'call_us':>8} {'raw_p90':>8} {'call_p90':>9} {'ratio':>6} {'server_us':>9} {'codec_us':>8}")
     ratios = {}
     for size in SIZES:
         side = max(1, int(np.sqrt(max(1, size - 80) / 3)))
         req = LmdEmbedRequest(maps=Image(format="raw", array=NDArray.of(np.zeros((1, side, side, 3), dtype=np.uint8))))
         raw_payload = b"q" * size
-        raw_key = f"bench/raw/{size}"
-        key = keys.EMBED_LMD.key("bench", workspace=f"s{size}")
+        raw_key = f"{PREFIX}/raw/{size}"
+        key = keys.EMBED_LMD.key(PREFIX, workspace=f"s{size}")
         for _ in range(200):  # warm both paths
             list(session.get(raw_key, payload=raw_payload, timeout=5.0))
             call(session, key, req, LmdEmbedReply, timeout=5.0)
@@ -109,18 +94,14 @@ def main() -> None:
         for _ in range(n):
             encode(req)
             decode(reply_bytes, LmdEmbedReply)
-        codec_us = (time.perf_counter() - t0) / n * 1e6
-        med_raw, med_call = statistics.median(raw_t) * 1e6, statistics.median(call_t) * 1e6
-        p90 = lambda xs: float(np.percentile(xs, 90)) * 1e6  # noqa: E731
-        ratios[size] = med_call / med_raw
-        server_us = statistics.median(svc_t) * 1e6 - med_raw
-        print(f"{size:>8} {med_raw:>8.0f} {med_call:>8.0f} {p90(raw_t):>8.0f} {p90(call_t):>9.0f} {ratios[size]:>6.2f} "
-              f"{server_us:>9.0f} {codec_us:>8.0f}")
+        codec_us = (time.perf_counter() - t0) / n * harness.US
+        med_raw, med_call = harness.percentile(raw_t, 50, harness.US), harness.percentile(call_t, 50, harness.US)
+        ratios[size] = harness.ratio(med_call, med_raw)
+        server_us = harness.percentile(svc_t, 50, harness.US) - med_raw
+        print(f"{size:>8} {med_raw:>8.0f} {med_call:>8.0f} {harness.percentile(raw_t, 90, harness.US):>8.0f} "
+              f"{harness.percentile(call_t, 90, harness.US):>9.0f} {ratios[size]:>6.2f} {server_us:>9.0f} {codec_us:>8.0f}")
     verdict = "meets" if ratios[10_000] <= 1.30 else "MISSES"
     print(f"runtime overhead at 10 KB: {100 * (ratios[10_000] - 1):+.0f}% ({verdict} the <= +30% target)")
-    session.close()
-    stop.set()
-    proc.join(10)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,12 @@
 """Where failed test episodes end: the final geodesic distance to the goal of every failure, for
 any planners, through the running mesh (`make up`, or a mesh of the demo's data folder), by hand:
 
-    python benchmarks/measure_failures.py --workspace office [--planners teacher student:mlp] [--episodes 200] [--json]
+    python -m benchmarks.experiments.measure_failures --workspace office [--planners teacher student:mlp] [--episodes 200] [--json]
 
 The test starts are the evaluator's (``--seed``, 0 as the demo's table); each planner is scored in
 this process by the code ``lmdpgn eval`` uses. A failure that ends within a metre of the goal got
 there and did not finish (each move is 0.5 m, success is within 0.25 m); one far away was lost.
+What it prints is also written as a results page (``--out``, default docs/results/measure_failures.md).
 """
 
 from __future__ import annotations
@@ -13,14 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import page
+from services.evaluate.episodes import evaluate, make_planner
+from services.mesh.config import MeshConfig, open_session
 
-from services.evaluate.episodes import evaluate, make_planner  # noqa: E402
-from services.mesh.config import MeshConfig, open_session  # noqa: E402
+TITLE = "Where failed test episodes end"
 
 BINS_M = (0.5, 1.0, 2.0)
 """upper edges of the final-distance bins, metres (the last bin is everything beyond)"""
@@ -33,9 +34,10 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
     ap.add_argument("--json", action="store_true")
+    page.add_out_option(ap, "measure_failures")
     a = ap.parse_args()
     cfg = MeshConfig.from_env()
-    with open_session(cfg) as session:
+    with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.measure_failures"):
         for name in a.planners:
             planner = make_planner(name, session, a.workspace, cfg.prefix, seed=a.seed, fpv_size=64, data_dir=None)
             summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, prefix=cfg.prefix)

@@ -1,11 +1,13 @@
 """The teacher's success over training seeds, through the running mesh (`make up`), run by hand:
 
-    python benchmarks/measure_teacher.py --workspaces apartment office house --seeds 1 2 0 --episodes 200
+    python -m benchmarks.experiments.measure_teacher --workspaces apartment office house --seeds 1 2 0 --episodes 200
 
 For each workspace and seed: `lmdpgn train teacher --workspace W --seed S --json` (default budget),
 then `lmdpgn eval --planner teacher --workspace W --episodes N --seed 1 --json` on the fixed test
 starts. The model of the last seed stays in data/models/{W}/teacher.npz (the one served); the
-others are kept beside it as teacher.seed{S}.npz. Prints one JSON line per run and a table.
+others are kept beside it as teacher.seed{S}.npz. Prints one JSON line per run and a table, and
+writes them as a results page (``--out``, default docs/results/measure_teacher.md); ``--jsonl``
+appends the JSON lines to a file as well, run by run.
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks import page
+
 LMDPGN = [sys.executable, "-m", "services.cli"]
+TITLE = "The teacher's success over training seeds"
 
 
 def _json(argv: list[str]) -> dict:
@@ -35,8 +40,14 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200, help="test episodes (default 200)")
     ap.add_argument("--test-seed", type=int, default=1, help="seed of the test starts (default 1, as the README)")
     ap.add_argument("--data-dir", default="data")
-    ap.add_argument("--out", default=None, help="append the JSON lines to this file too")
+    ap.add_argument("--jsonl", default=None, metavar="PATH", help="append the JSON lines to this file too, run by run")
+    page.add_out_option(ap, "measure_teacher")
     a = ap.parse_args()
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.measure_teacher"):
+        run(a)
+
+
+def run(a: argparse.Namespace) -> None:
     rows = []
     for ws in a.workspaces:
         model = Path(a.data_dir) / "models" / ws / "teacher.npz"
@@ -53,8 +64,8 @@ def main() -> None:
             row = {"workspace": ws, "train_seed": seed, **{k: tr[k] for k in ("episodes", "transitions", "centres", "train_seconds", "time_s")},
                    **{k: ev[k] for k in ("success_rate", "success_ci95", "spl", "mean_final_distance_m", "collisions_per_episode")}}
             print(json.dumps(row), flush=True)
-            if a.out:
-                with open(a.out, "a") as fh:
+            if a.jsonl:
+                with open(a.jsonl, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
             rows.append(row)
     print(f"\n{'workspace':<10} {'seed':>4} {'success [95% CI]':>22} {'SPL':>6} {'episodes':>8} {'centres':>7} {'train s':>7}  where the time went")

@@ -1,10 +1,10 @@
 """How still the LMD canonical frame holds: rotation agreement and spatial stability, per criterion.
 
-    .venv/bin/python benchmarks/measure_frames.py stability                 # all three workspaces
-    .venv/bin/python benchmarks/measure_frames.py stability --workspace office --places 100 --moves 300
-    .venv/bin/python benchmarks/measure_frames.py stability --clean-only --compass 30000   # + the learned compass
-    .venv/bin/python benchmarks/measure_frames.py cells                     # frames mixed in a place cell
-    .venv/bin/python benchmarks/measure_frames.py train --workspace apartment   # 10x5 / 20x10 ablation
+    python -m benchmarks.experiments.measure_frames stability                 # all three workspaces
+    python -m benchmarks.experiments.measure_frames stability --workspace office --places 100 --moves 300
+    python -m benchmarks.experiments.measure_frames stability --clean-only --compass 30000   # + the learned compass
+    python -m benchmarks.experiments.measure_frames cells                     # frames mixed in a place cell
+    python -m benchmarks.experiments.measure_frames train --workspace apartment   # 10x5 / 20x10 ablation
 
 In process, one thread, no mesh: local maps from ``services.sim.localmap.render_local_map`` on
 ``load_workspace(name)``, rendered once per workspace and noise setting and shared by every
@@ -35,7 +35,8 @@ grid with the paper's criterion and with ``walls_dipole``; scored on one held-ou
 drawn per 10 x 5 cell: top-1 of the 10 x 5 cell (a 20 x 10 prediction counts by the coarse
 cell that contains it) and, for 20 x 10, top-1 of the fine cell.
 
-Results are printed as tables and written as JSON to ``--out`` (default run/bench/frames_{what}.json).
+Results are printed as tables, written as a results page (``--out``, default
+docs/results/measure_frames.md) and as JSON to ``--json-out`` (default run/bench/frames_{what}.json).
 """
 
 from __future__ import annotations
@@ -43,18 +44,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from services.core import motion  # noqa: E402
-from services.embedding import lmd  # noqa: E402
-from services.embedding.dataset import render_batched  # noqa: E402
-from services.embedding.invariance import (  # noqa: E402
+from benchmarks import page
+from services.core import motion
+from services.embedding import lmd
+from services.embedding.dataset import render_batched
+from services.embedding.invariance import (
     N_HEADINGS,
     agreement,
     circular_diff,
@@ -65,6 +64,7 @@ from services.embedding.invariance import (  # noqa: E402
 )
 
 log = logging.getLogger("measure_frames")
+TITLE = "How still the LMD canonical frame holds"
 WORKSPACES = ("apartment", "office", "house")
 
 CRITERIA: dict[str, lmd.ReferenceRegion] = {
@@ -265,34 +265,43 @@ def main(argv=None) -> None:
     ap.add_argument("--compass", type=int, default=0, metavar="N",
                     help="stability: also train a learned compass on N maps and add its row (default 0: no)")
     ap.add_argument("--compass-epochs", type=int, default=10, help="stability: the compass's epochs (default 10)")
-    ap.add_argument("--out", default=None, help="JSON results (default run/bench/frames_{what}.json)")
+    ap.add_argument("--json-out", default=None, metavar="PATH", help="JSON results (default run/bench/frames_{what}.json)")
+    page.add_out_option(ap, "measure_frames")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.measure_frames", argv) as shown:
+        measure(a, shown)
+
+
+def measure(a: argparse.Namespace, shown: page.Page) -> None:
     names = [a.workspace] if a.workspace else list(WORKSPACES)
     out = {}
     for n in names:
         t = time.perf_counter()
         if a.what == "stability":
             out[n] = run(n, a.places, a.moves, a.seed, (False,) if a.clean_only else (False, True), a.compass, a.compass_epochs)
-            print(table(n, out[n]), flush=True)
+            shown.markdown(table(n, out[n]))
         elif a.what == "cells":
             out[n] = cells(n, a.per_cell, a.seed)
-            print(f"### {n}: fraction of same-cell pose pairs whose canonical axes agree within 15 deg")
-            print("| grid | cells with room | cell (m) | " + " | ".join(PURITY_CRITERIA) + " |")
-            print("|---|---|---|" + "---|" * len(PURITY_CRITERIA))
+            lines = [f"### {n}: fraction of same-cell pose pairs whose canonical axes agree within 15 deg", "",
+                     "| grid | cells with room | cell (m) | " + " | ".join(PURITY_CRITERIA) + " |",
+                     "|---|---|---|" + "---|" * len(PURITY_CRITERIA)]
             for g, r in out[n].items():
-                print(f"| {g} | {r['cells']} | {r['cell_m'][0]:.2f} x {r['cell_m'][1]:.2f} | "
-                      + " | ".join(f"{100 * r[c]:.1f}%" for c in PURITY_CRITERIA) + " |", flush=True)
+                lines.append(f"| {g} | {r['cells']} | {r['cell_m'][0]:.2f} x {r['cell_m'][1]:.2f} | "
+                             + " | ".join(f"{100 * r[c]:.1f}%" for c in PURITY_CRITERIA) + " |")
+            shown.markdown("\n".join(lines))
         else:
             out[n] = train_ablation(n, {"per_class": a.per_class, "epochs": a.epochs, "test_per_cell": a.test_per_cell}, a.seed)
-            print(f"### {n}: LMD classifier, {a.per_class} maps per 10 x 5 cell, {a.epochs} epochs, one thread")
-            print("| grid, criterion | 10 x 5 cell top-1 (common held-out) | 20 x 10 cell top-1 | own held-out top-1 | s |")
-            print("|---|---|---|---|---|")
+            lines = [f"### {n}: LMD classifier, {a.per_class} maps per 10 x 5 cell, {a.epochs} epochs, one thread", "",
+                     "| grid, criterion | 10 x 5 cell top-1 (common held-out) | 20 x 10 cell top-1 | own held-out top-1 | s |",
+                     "|---|---|---|---|---|"]
             for k, r in out[n].items():
                 fine = f"{100 * r['fine_top1']:.1f}%" if "fine_top1" in r else "-"
-                print(f"| {k} | {100 * r['coarse_top1']:.1f}% | {fine} | {100 * r['own_grid_heldout_top1']:.1f}% | {r['seconds']:.0f} |", flush=True)
+                lines.append(f"| {k} | {100 * r['coarse_top1']:.1f}% | {fine} | {100 * r['own_grid_heldout_top1']:.1f}% | "
+                             f"{r['seconds']:.0f} |")
+            shown.markdown("\n".join(lines))
         log.info("%s: %.1f s", n, time.perf_counter() - t)
-    p = Path(a.out or f"run/bench/frames_{a.what}.json")
+    p = Path(a.json_out or f"run/bench/frames_{a.what}.json")
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(out, indent=1))
     log.info("wrote %s", p)

@@ -1,12 +1,13 @@
 """The foreign student's success, drawing and by argmax, through the running mesh (`make up`, or a
 mesh of the demo's data folder with the transfer module and the embedding service), by hand:
 
-    python benchmarks/measure_foreign_student.py [--workspace apartment office house] [--episodes 200] [--json]
+    python -m benchmarks.experiments.measure_foreign_student [--workspace apartment office house] [--episodes 200] [--json]
 
 For each workspace it starts ``examples/foreign_student/student.py`` as a subprocess (it downloads
 ``kd/{ws}/dataset`` and trains itself), waits for its liveliness token, and scores it on the fixed
 test starts (``--test-seed``, 0 as the demo's table) with the evaluator's ``StudentPlanner``: once at
-its own temperature and once at temperature 0 (argmax), beside the random planner.
+its own temperature and once at temperature 0 (argmax), beside the random planner. What it prints is
+also written as a results page (``--out``, default docs/results/measure_foreign_student.md).
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ import json
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchmarks import page
+from benchmarks.harness import ROOT
+from services.evaluate.episodes import RandomPlanner, StudentPlanner, evaluate
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import alive
 
-from services.evaluate.episodes import RandomPlanner, StudentPlanner, evaluate  # noqa: E402
-from services.mesh.config import MeshConfig, open_session  # noqa: E402
-from services.mesh.runtime import alive  # noqa: E402
+TITLE = "The foreign student, drawing and by argmax"
 
 
 def main() -> int:
@@ -33,9 +34,15 @@ def main() -> int:
     ap.add_argument("--test-seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
     ap.add_argument("--wait", type=float, default=300.0, help="seconds to wait for the student to be live (default 300)")
     ap.add_argument("--json", action="store_true")
+    page.add_out_option(ap, "measure_foreign_student")
     a = ap.parse_args()
     cfg = MeshConfig.from_env()
-    session = open_session(cfg)
+    with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.measure_foreign_student"):
+        run(a, cfg, session)
+    return 0
+
+
+def run(a: argparse.Namespace, cfg: MeshConfig, session) -> None:
     for ws in a.workspace:
         name = f"numpy_softmax_{ws}"
         proc = subprocess.Popen([sys.executable, str(ROOT / "examples/foreign_student/student.py"), "--name", name,
@@ -62,8 +69,6 @@ def main() -> int:
               f"{ws}: drawing {100 * row['drawing_success_rate']:.1f}% [{100 * row['drawing_success_ci95'][0]:.1f}, "
               f"{100 * row['drawing_success_ci95'][1]:.1f}], argmax {100 * row['argmax_success_rate']:.1f}%, "
               f"random {100 * row['random_success_rate']:.1f}%", flush=True)
-    session.close()
-    return 0
 
 
 if __name__ == "__main__":

@@ -20,20 +20,17 @@ Targets, printed with a verdict: >= 2,000 steps/s in-process at 64x64 (batch 64)
 batched >= 50% of in-process at the same batch. BLAS/OpenMP threads are set to 1 before
 numpy is imported; torch is not imported.
 
-    .venv/bin/python benchmarks/bench_sim.py [--seconds 3] [--workspace apartment]
+    python -m benchmarks.timings.bench_sim [--seconds 3] [--workspace apartment]
 """
 
 from __future__ import annotations
 
-import os
+from benchmarks import harness
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"  # before numpy: one core means one thread (the spawned child inherits it)
+harness.one_thread()  # before numpy: one core means one thread (the spawned child inherits it)
 
 import argparse  # noqa: E402
-import multiprocessing as mp  # noqa: E402
-import socket  # noqa: E402
-import statistics  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
@@ -46,12 +43,6 @@ INPROC_BATCHES = [1, 16, 64, 256]
 MESH_BATCHES = [64, 256]
 TARGET_INPROC = 2000.0
 TARGET_RATIO = 0.50
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _spec():
@@ -120,22 +111,20 @@ def bench_inprocess(workspace: str, seconds: float) -> tuple[dict[int, float], d
             times.append(time.perf_counter() - t0)
             resets += eps.update(obs)
         rate[batch] = batch * len(times) / sum(times)
-        call_ms[batch] = 1e3 * statistics.median(times)
+        call_ms[batch] = harness.percentile(times, 50, harness.MS)
         sizes[batch] = (len(encode(req)), len(encode(obs)))
         print(f"{batch:>6} {rate[batch]:>9.0f} {call_ms[batch]:>8.2f} {len(times):>6} {resets:>6} {sizes[batch][1] / 1024:>9.0f}")
     return rate, call_ms, sizes
 
 
 # -- (b), (c) through the mesh -------------------------------------------------------------
-def _server(endpoint: str, workspace: str, reply_sizes: list[int], ready, stop) -> None:
-    """Child: the router, the simulator Service wired as main wires it, and a raw queryable."""
-    from services.mesh.config import MeshConfig, open_session
+def _serve(cfg, workspace: str, reply_sizes: list[int]) -> list:
+    """Child, beside the router: the simulator Service wired as main wires it, and a raw queryable."""
+    from services.mesh.config import open_session
     from services.mesh.runtime import Service
     from services.sim.service import Simulator, host, serve_simulator
     from services.sim.workspaces import load_workspace
 
-    router = open_session(MeshConfig(listen=[endpoint]), mode="router")
-    cfg = MeshConfig(connect=[endpoint], prefix=PREFIX)
     replies = {n: b"r" * n for n in reply_sizes}  # pre-built before any query
     raw_session = open_session(cfg)
     raw_q = raw_session.declare_queryable(
@@ -144,32 +133,18 @@ def _server(endpoint: str, workspace: str, reply_sizes: list[int], ready, stop) 
     sim = Simulator(hosted)
     svc = Service(open_session(cfg), "sim", prefix=PREFIX)
     serve_simulator(svc, sim)
-    ready.set()
-    stop.wait(900)
-    svc.close()
-    raw_q.undeclare()
-    raw_session.close()
-    router.close()
+    return [raw_session, raw_q, svc]
 
 
 def bench_mesh(workspace: str, seconds: float, inproc: dict[int, float], handler_ms: dict[int, float],
                sizes: dict[int, tuple[int, int]]) -> dict[int, float]:
     from protocol import keys
     from protocol.sim import Observations, StepRequest
-    from services.mesh.config import MeshConfig, open_session
-    from services.mesh.runtime import call, wait_for
+    from services.mesh.runtime import call
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(endpoint, workspace, [sizes[b][1] for b in MESH_BATCHES], ready, stop), daemon=True)
-    proc.start()
     ratios = {}
-    try:
-        if not ready.wait(120):
-            raise SystemExit("bench server did not start")
-        session = open_session(MeshConfig(connect=[endpoint], prefix=PREFIX))
-        wait_for(session, ["sim"], timeout=30.0, prefix=PREFIX)
+    with harness.router_in_child(_serve, workspace, [sizes[b][1] for b in MESH_BATCHES], prefix=PREFIX) as mesh, \
+            mesh.session(["sim"], timeout=30.0) as session:
         step_key = keys.SIM_STEP.key(PREFIX, workspace=workspace)
         reset_key = keys.SIM_RESET.key(PREFIX, workspace=workspace)
         reset = lambda req: call(session, reset_key, req, Observations, timeout=60.0)  # noqa: E731
@@ -200,17 +175,11 @@ def bench_mesh(workspace: str, seconds: float, inproc: dict[int, float], handler
                 raw_t.append(t2 - t1)
                 eps.update(obs)
             mesh_rate = batch * len(call_t) / sum(call_t)
-            ratios[batch] = mesh_rate / inproc[batch]
-            med_call, med_raw = 1e3 * statistics.median(call_t), 1e3 * statistics.median(raw_t)
+            ratios[batch] = harness.ratio(mesh_rate, inproc[batch])
+            med_call, med_raw = harness.percentile(call_t, 50, harness.MS), harness.percentile(raw_t, 50, harness.MS)
             print(f"{batch:>6} {req_bytes:>6} {reply_bytes / 1024:>9.0f} {mesh_rate:>10.0f} {inproc[batch]:>13.0f} "
                   f"{ratios[batch]:>6.2f} {med_call:>8.2f} {med_raw:>7.2f} {handler_ms[batch]:>11.2f} "
                   f"{med_call - handler_ms[batch] - med_raw:>17.2f}")
-        session.close()
-    finally:
-        stop.set()
-        proc.join(15)
-        if proc.is_alive():
-            proc.terminate()
     return ratios
 
 
@@ -227,14 +196,8 @@ def bench_render(workspace: str, repeats: int = 7) -> None:
     print(f"{'size':>8} {'ms/image':>9}")
     for size in (224, 64):
         render.render_fpv(h.ws, poses, size=size)  # warm
-        best = min(_timed(lambda: render.render_fpv(h.ws, poses, size=size)) for _ in range(repeats))
-        print(f"{size:>4}x{size:<3} {1e3 * best / len(poses):>9.3f}")
-
-
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
+        best = harness.best_of(lambda: render.render_fpv(h.ws, poses, size=size), repeats)
+        print(f"{size:>4}x{size:<3} {harness.MS * best / len(poses):>9.3f}")
 
 
 def main() -> None:

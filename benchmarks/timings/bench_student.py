@@ -1,7 +1,7 @@
 """Milliseconds per Adam step of the student MLP (600 inputs, batch 32, the trainer's shape), with
 the optimizer the trainer uses (fused) against the per-tensor one, measured in the same run.
 
-    python benchmarks/bench_student.py [--steps 200] [--threads 1] [--data-dir data --workspace apartment --epochs 12]
+    python -m benchmarks.timings.bench_student [--steps 200] [--threads 1] [--data-dir data --workspace apartment --epochs 12]
 
 Baseline: ``torch.optim.Adam`` without ``fused``; the fused row prints its ratio to it. The two
 are the same algorithm; on this 2-core CPU the loop over parameter tensors, not the matrix
@@ -17,14 +17,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from services.student.mlp import build_mlp, kl_loss  # noqa: E402
+from benchmarks import harness
+from services.student.mlp import build_mlp, kl_loss
 
 
 def ms_per_step(fused: bool, steps: int, d_in: int = 600, batch: int = 32) -> float:
@@ -46,7 +44,7 @@ def ms_per_step(fused: bool, steps: int, d_in: int = 600, batch: int = 32) -> fl
         opt.zero_grad()
         loss.backward()
         opt.step()
-    return (time.perf_counter() - t0) / steps * 1000
+    return (time.perf_counter() - t0) / steps * harness.MS
 
 
 def epoch_seconds(x: torch.Tensor, y: torch.Tensor, epochs: int, flush: bool) -> list[float]:
@@ -84,8 +82,7 @@ def main() -> int:
     base = ms_per_step(False, a.steps)
     fused = ms_per_step(True, a.steps)
     print(f"student MLP step, 600 -> 2048 -> 1024 -> 13, batch 32, {a.threads} thread(s), {a.steps} steps")
-    print(f"  Adam (per tensor, baseline) {base:7.1f} ms/step")
-    print(f"  Adam fused (the trainer's)  {fused:7.1f} ms/step   x{base / fused:.2f} faster")
+    harness.print_against([("Adam, per tensor", base), ("Adam fused (the trainer's)", fused)], "ms/step", lower_is_better=True)
     from services.distill.merge import merge
     from services.distill.store import KdStore, StoreError
 
@@ -104,7 +101,7 @@ def main() -> int:
     print(f"student epochs on {a.workspace}'s merged set ({len(x)} samples), fused Adam, seconds per epoch:")
     print(f"  subnormals kept (baseline)  {' '.join(f'{t:.2f}' for t in kept)}")
     print(f"  flushed (the trainer's)     {' '.join(f'{t:.2f}' for t in flushed)}")
-    print(f"  last {a.epochs - half} epochs: x{sum(kept[half:]) / sum(flushed[half:]):.2f} faster flushed")
+    print(f"  last {a.epochs - half} epochs: x{harness.ratio(sum(kept[half:]), sum(flushed[half:])):.2f} faster flushed")
     return 0
 
 

@@ -1,6 +1,6 @@
 """Ablation of sampling-efficient distillation, through the running mesh (`make up`), by hand:
 
-    python benchmarks/measure_distill.py --workspace apartment [--fractions 0.125 0.25 0.5 1] [--seeds 0 1 2] [--json]
+    python -m benchmarks.experiments.measure_distill --workspace apartment [--fractions 0.125 0.25 0.5 1] [--seeds 0 1 2] [--json]
 
 It reads the workspace's collected data set (`lmdpgn distill` first), and for the first fraction f
 of its rounds (so that the teacher queries are counted exactly: every sample of those rounds cost
@@ -10,7 +10,8 @@ prints the samples before and after merging, success with intervals against teac
 both (CSV and PNG in data/runs/), and the teacher queries at which the merged student first reaches
 the raw student's final success. With several ``--seeds`` every point is trained once per seed (the
 weights, held-out tenth and batch order) and the curve and the comparison use the mean over seeds:
-one student per point measures its seed as much as the data.
+one student per point measures its seed as much as the data. What it prints is also written as a
+results page (``--out``, default docs/results/measure_distill.md).
 """
 
 from __future__ import annotations
@@ -18,19 +19,19 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import page
+from benchmarks.experiments.measure_student_seeds import train_and_score
+from services.distill.merge import merge
+from services.distill.store import KdStore
+from services.mesh.config import MeshConfig, open_session
+from services.student import train
 
-from measure_student_seeds import train_and_score  # noqa: E402  (this folder: the script's own)
-from services.distill.merge import merge  # noqa: E402
-from services.distill.store import KdStore  # noqa: E402
-from services.mesh.config import MeshConfig, open_session  # noqa: E402
-from services.student import train  # noqa: E402
+TITLE = "Merging against raw samples, at equal teacher queries"
 
 
 def main() -> None:
@@ -43,7 +44,13 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0], help="student seeds per point (default 0)")
     ap.add_argument("--data-dir", default="data")
     ap.add_argument("--json", action="store_true")
+    page.add_out_option(ap, "measure_distill")
     a = ap.parse_args()
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.measure_distill"):
+        run(a)
+
+
+def run(a: argparse.Namespace) -> None:
     ws = a.workspace
     store = KdStore.open(a.data_dir, ws)
     arr = store.arrays()

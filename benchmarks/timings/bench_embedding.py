@@ -7,27 +7,22 @@ artefact is in ``--data-dir`` the benchmark writes one of the default architectu
 untrained weights into a temporary folder (and says so). Images: 64 x 64 first-person views
 and 51 x 51 local maps rendered from random poses of the workspace.
 
-    .venv/bin/python benchmarks/bench_embedding.py [--workspace apartment] [--data-dir data]
+    python -m benchmarks.timings.bench_embedding [--workspace apartment] [--data-dir data] [--seconds 3]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import socket
+import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks import harness
+
 BATCHES = [1, 64, 256]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+PREFIX = "bench"
 
 
 def ensure_artefacts(data_dir: Path, workspace: str) -> tuple[Path, str]:
@@ -47,83 +42,68 @@ def ensure_artefacts(data_dir: Path, workspace: str) -> tuple[Path, str]:
     return tmp, "untrained weights of the default architecture (no trained artefact found)"
 
 
-def _server(endpoint: str, data_dir: str, ready, stop) -> None:
+def _serve(cfg, data_dir: str) -> list:
+    """In the child, beside the router: the embedding Service wired as its ``main`` wires it."""
     import torch
 
     from services.embedding.service import Embedder, serve_embedder
-    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.config import open_session
     from services.mesh.runtime import Service
 
     torch.set_num_threads(1)
-    router = open_session(MeshConfig(listen=[endpoint]), mode="router")
     emb = Embedder(data_dir)
-    svc = Service(open_session(MeshConfig(connect=[endpoint], prefix="bench")), "embedding", prefix="bench")
+    svc = Service(open_session(cfg), "embedding", prefix=PREFIX)
     serve_embedder(svc, emb)
-    ready.set()
-    stop.wait(900)
-    svc.close()
-    router.close()
-
-
-def _rate(fn, n_items: int, seconds: float = 3.0) -> float:
-    fn()  # warm
-    t0 = time.perf_counter()
-    done = 0
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        done += n_items
-    return done / (time.perf_counter() - t0)
+    return [svc]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--workspace", default="apartment")
     ap.add_argument("--data-dir", default="data")
+    ap.add_argument("--seconds", type=float, default=3.0, help="timed seconds per row and path (default 3)")
     a = ap.parse_args()
     import torch
 
+    torch.set_num_threads(1)
+    data_dir, which = ensure_artefacts(Path(a.data_dir), a.workspace)
+    try:
+        run(a.workspace, data_dir, which, a.seconds)
+    finally:
+        if data_dir != Path(a.data_dir):  # the untrained artefacts written for this run
+            shutil.rmtree(data_dir, ignore_errors=True)
+
+
+def run(workspace: str, data_dir: Path, which: str, seconds: float) -> None:
     from protocol import keys
     from protocol.common import Image, NDArray
     from protocol.embedding import FpvEmbedReply, FpvEmbedRequest, LmdEmbedReply, LmdEmbedRequest
     from services.core import geodesic
     from services.embedding.service import Embedder
-    from services.mesh.config import MeshConfig, open_session
     from services.mesh.runtime import call
     from services.sim import localmap, render
     from services.sim.workspaces import load_workspace
 
-    torch.set_num_threads(1)
-    data_dir, which = ensure_artefacts(Path(a.data_dir), a.workspace)
-    ws = load_workspace(a.workspace)
+    ws = load_workspace(workspace)
     poses = geodesic.StartSampler(ws, geodesic.distance_field(ws)).sample(max(BATCHES), np.random.default_rng(0))
     fpv = render.render_fpv(ws, poses, size=64)
     maps = localmap.render_local_map(ws, poses)
-    print(f"bench_embedding: workspace {a.workspace}, models: {which}; torch threads 1 on both sides")
-
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(endpoint, str(data_dir), ready, stop), daemon=True)
-    proc.start()
-    if not ready.wait(120):
-        raise SystemExit("embedding server did not start")
-    session = open_session(MeshConfig(connect=[endpoint], prefix="bench"))
-    local = Embedder(data_dir)
-    print(f"{'kind':>4} {'batch':>5} {'in-proc/s':>10} {'mesh/s':>8} {'ratio':>6}")
-    for kind in ("fpv", "lmd"):
-        for b in BATCHES:
-            img = Image(format="raw", array=NDArray.of((fpv if kind == "fpv" else maps)[:b]))
-            if kind == "fpv":
-                req, handler, reply, key = FpvEmbedRequest(images=img), local.fpv, FpvEmbedReply, keys.EMBED_FPV
-            else:
-                req, handler, reply, key = LmdEmbedRequest(maps=img), local.lmd, LmdEmbedReply, keys.EMBED_LMD
-            k = key.key("bench", workspace=a.workspace)
-            inproc = _rate(lambda: handler(req, workspace=a.workspace), b)
-            mesh = _rate(lambda: call(session, k, req, reply, timeout=60.0), b)
-            print(f"{kind:>4} {b:>5} {inproc:>10.0f} {mesh:>8.0f} {mesh / inproc:>6.2f}")
-    session.close()
-    stop.set()
-    proc.join(10)
+    print(f"bench_embedding: workspace {workspace}, models: {which}; torch threads 1 on both sides")
+    with harness.router_in_child(_serve, str(data_dir), prefix=PREFIX, name="embedding server") as mesh, \
+            mesh.session(["embedding"]) as session:
+        local = Embedder(data_dir)
+        print(f"{'kind':>4} {'batch':>5} {'in-proc/s':>10} {'mesh/s':>8} {'ratio':>6}")
+        for kind in ("fpv", "lmd"):
+            for b in BATCHES:
+                img = Image(format="raw", array=NDArray.of((fpv if kind == "fpv" else maps)[:b]))
+                if kind == "fpv":
+                    req, handler, reply, key = FpvEmbedRequest(images=img), local.fpv, FpvEmbedReply, keys.EMBED_FPV
+                else:
+                    req, handler, reply, key = LmdEmbedRequest(maps=img), local.lmd, LmdEmbedReply, keys.EMBED_LMD
+                k = key.key(PREFIX, workspace=workspace)
+                inproc = harness.rate(lambda: handler(req, workspace=workspace), b, seconds)
+                mesh_rate = harness.rate(lambda: call(session, k, req, reply, timeout=60.0), b, seconds)
+                print(f"{kind:>4} {b:>5} {inproc:>10.0f} {mesh_rate:>8.0f} {harness.ratio(mesh_rate, inproc):>6.2f}")
 
 
 if __name__ == "__main__":

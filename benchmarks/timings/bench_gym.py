@@ -1,26 +1,23 @@
 """Steps per second of the Gymnasium environments: one episode per call against many, in process
 against the mesh, and the PPO update beside them (what a learner pays per step).
 
-    python benchmarks/bench_gym.py [--workspace apartment] [--seconds 5]
+    python -m benchmarks.timings.bench_gym [--workspace apartment] [--seconds 5] [--ppo-steps 4096]
 
 Baseline: ``PointNavEnv`` in process (one episode, one simulator call per step), measured in the
 same run; the other rows print their ratio to it. The mesh rows start their own router, simulator
-and oracle (free loopback port, own prefix) as processes, and stop them.
+and oracle (free loopback port, own prefix) as processes (benchmarks/harness.py), and stop them.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import socket
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import harness
 
 
 def rate(env, seconds: float, vector: bool) -> float:
@@ -64,8 +61,6 @@ def main() -> int:
     ap.add_argument("--ppo-steps", type=int, default=4096, help="PPO steps per PPO row (0: no PPO rows)")
     a = ap.parse_args()
     from services.gym.env import PointNavEnv, PointNavVectorEnv
-    from services.mesh import processes
-    from services.mesh.config import MeshConfig, open_session
 
     print(f"bench_gym: {a.workspace}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, {a.seconds:g} s a row")
     rows = []
@@ -73,37 +68,18 @@ def main() -> int:
         rows.append((f"single, in process, {obs}", rate(PointNavEnv(a.workspace, obs), a.seconds, False)))
         rows.append((f"vector x16, in process, {obs}", rate(PointNavVectorEnv(16, a.workspace, obs), a.seconds, True)))
         rows.append((f"vector x256, in process, {obs}", rate(PointNavVectorEnv(256, a.workspace, obs), a.seconds, True)))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{port}"], prefix=f"bgym{os.getpid()}")
-    run_dir = Path(tempfile.mkdtemp(prefix="bench_gym_"))
-    plan = [p for p in processes.default_services([a.workspace]) if p[0] in ("sim", "oracle")]
-    here = os.getcwd()
-    os.chdir(run_dir)  # the simulator's geodesic cache is relative: it goes there
-    try:
-        processes.up(cfg, [a.workspace], timeout=120.0, run_dir=run_dir, services=plan)
-    finally:
-        os.chdir(here)
-    session = open_session(cfg)
-    try:
+    with harness.mesh_processes([a.workspace], ["sim", "oracle"], prefix=f"bgym{os.getpid()}") as mesh, \
+            mesh.session(["sim", "oracle"]) as session:
         for obs in ("fpv", "local_map"):
-            mesh = {"backend": "mesh", "session": session, "prefix": cfg.prefix}
-            rows.append((f"single, mesh, {obs}", rate(PointNavEnv(a.workspace, obs, **mesh), a.seconds, False)))
-            rows.append((f"vector x16, mesh, {obs}", rate(PointNavVectorEnv(16, a.workspace, obs, **mesh), a.seconds, True)))
-            rows.append((f"vector x256, mesh, {obs}", rate(PointNavVectorEnv(256, a.workspace, obs, **mesh), a.seconds, True)))
-    finally:
-        session.close()
-        processes.down(run_dir, names=["router", "sim", "oracle"])
+            on_mesh = {"backend": "mesh", "session": session, "prefix": mesh.prefix}
+            rows.append((f"single, mesh, {obs}", rate(PointNavEnv(a.workspace, obs, **on_mesh), a.seconds, False)))
+            rows.append((f"vector x16, mesh, {obs}", rate(PointNavVectorEnv(16, a.workspace, obs, **on_mesh), a.seconds, True)))
+            rows.append((f"vector x256, mesh, {obs}", rate(PointNavVectorEnv(256, a.workspace, obs, **on_mesh), a.seconds, True)))
     if a.ppo_steps:
         for obs in ("fpv", "local_map"):
             rows.append((f"PPO learn (x16, 1 thread), {obs}", ppo_rate(a.workspace, obs, a.ppo_steps)))
-    base = rows[0][1]
-    print(f"{'':42s} {'steps/s':>9s} {'x baseline':>10s}")
-    for name, r in rows:
-        print(f"{name:42s} {r:9.0f} {r / base:10.1f}")
+    harness.print_against(rows, "steps/s", digits=0)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,14 +1,15 @@
 """The student's success across training seeds on one data set, through the running mesh
 (`make up`, or `lmdpgn demo` left up), by hand:
 
-    python benchmarks/measure_student_seeds.py --workspace house [--seeds 0 1 2 3 4] [--episodes 200] [--json]
+    python -m benchmarks.experiments.measure_student_seeds --workspace house [--seeds 0 1 2 3 4] [--episodes 200] [--json]
 
 For each seed it trains the student exactly as ``lmdpgn train student`` does (the merged set of
 the workspace's collected data, in the data set's order; the seed draws the weights, the held-out
 tenth and the batch order), serves it in this process on the live router under the name
 ``seed{S}``, and scores it on the fixed test starts (``--test-seed``, 0 as the demo's table). The
 teacher, its data set and the LMD classifier stay fixed, so the spread printed at the end is the
-student's own run-to-run spread: what one student per workspace cannot show.
+student's own run-to-run spread: what one student per workspace cannot show. What it prints is also
+written as a results page (``--out``, default docs/results/measure_student_seeds.md).
 """
 
 from __future__ import annotations
@@ -20,15 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import page
+from services.distill.merge import merge
+from services.distill.store import KdStore
+from services.evaluate.episodes import StudentPlanner, evaluate
+from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import Service
+from services.student import train
+from services.student.service import Student, serve_student
 
-from services.distill.merge import merge  # noqa: E402
-from services.distill.store import KdStore  # noqa: E402
-from services.evaluate.episodes import StudentPlanner, evaluate  # noqa: E402
-from services.mesh.config import MeshConfig, open_session  # noqa: E402
-from services.mesh.runtime import Service  # noqa: E402
-from services.student import train  # noqa: E402
-from services.student.service import Student, serve_student  # noqa: E402
+TITLE = "The student's success across training seeds"
 
 
 def train_and_score(session, cfg: MeshConfig, config: train.Config, lmd, target, safe, episodes: int, test_seed: int,
@@ -63,7 +65,14 @@ def main() -> int:
     ap.add_argument("--temperatures", nargs="+", type=float, default=[],
                     help="score each seed also at these acting temperatures (fields t{T}_success_rate, t{T}_spl)")
     ap.add_argument("--json", action="store_true")
+    page.add_out_option(ap, "measure_student_seeds")
     a = ap.parse_args()
+    with page.results_page(a.out, TITLE, "benchmarks.experiments.measure_student_seeds"):
+        run(a)
+    return 0
+
+
+def run(a: argparse.Namespace) -> None:
     ws = a.workspace
     arr = KdStore.open(a.data_dir, ws).arrays()
     m = merge(arr["lmd"], arr["target"], arr["safe"])
@@ -107,7 +116,6 @@ def main() -> int:
           f"range {100 * s.min():.1f}-{100 * s.max():.1f}%"
           + (f"; argmax mean {100 * summary['greedy_success_mean']:.1f}%, sd {100 * summary['greedy_success_sd']:.1f}"
              if a.greedy_too else ""))
-    return 0
 
 
 if __name__ == "__main__":

@@ -12,35 +12,29 @@ median and p99 round trip (microseconds), throughput with ``--window`` calls in 
 On one host Zenoh moves payloads of 3 KB and more through shared memory, in both profiles;
 the second run turns it off on both sides, as between hosts, where every byte crosses the link.
 
-    .venv/bin/python benchmarks/bench_tls.py [--n 2000] [--window 16] [--shm on|off|both]
+    python -m benchmarks.timings.bench_tls [--n 2000] [--window 16] [--shm on|off|both]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import shutil
-import socket
-import statistics
 import subprocess
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks import harness
+
 SIZES = [100, 10_000, 150_000]
 PREFIX = "bench"
-ROOT = Path(__file__).resolve().parents[1]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _server(plain: str, tls: str, creds: str, zenoh_file: str | None, ready, stop) -> None:
+def _serve(plain: str, tls: str, creds: str, zenoh_file: str | None) -> list:
+    """In the child: two routers, plain and secure, each with the runtime's Service on it."""
     from protocol import keys
     from protocol.common import NDArray
     from protocol.embedding import LmdEmbedReply
@@ -53,17 +47,18 @@ def _server(plain: str, tls: str, creds: str, zenoh_file: str | None, ready, sto
         return LmdEmbedReply(phi_deg=[0.0], rre=arrays[int(workspace[1:])], top1=[0], k=1)
 
     held = []
-    for endpoint, secure in ((plain, None), (tls, creds)):
-        held.append(open_session(MeshConfig(listen=[endpoint], prefix=PREFIX, secure=secure, config_file=zenoh_file), mode="router"))
-        cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding", config_file=zenoh_file)
-        svc = Service(open_session(cfg), "embedding", instance="bench", prefix=PREFIX)
-        svc.serve(keys.EMBED_LMD, handler)
-        svc.ready()
-        held.append(svc)
-    ready.set()
-    stop.wait(900)
-    for thing in reversed(held):
-        thing.close()
+    try:
+        for endpoint, secure in ((plain, None), (tls, creds)):
+            held.append(harness.open_router(endpoint, PREFIX, secure=secure, config_file=zenoh_file))
+            cfg = MeshConfig(connect=[endpoint], prefix=PREFIX, secure=secure, principal="embedding", config_file=zenoh_file)
+            svc = Service(open_session(cfg), "embedding", instance="bench", prefix=PREFIX)
+            svc.serve(keys.EMBED_LMD, handler)
+            svc.ready()
+            held.append(svc)
+    except BaseException:
+        harness.close_all(held)
+        raise
+    return held
 
 
 def _throughput(session, key: str, payload: bytes, total: int, window: int) -> float:
@@ -81,27 +76,27 @@ def _throughput(session, key: str, payload: bytes, total: int, window: int) -> f
 
 def run(n: int, window: int, creds: Path, shm: bool) -> None:
     """One comparison: a server process with both routers, both client sessions here."""
-    from protocol import keys
-    from protocol.codec import encode
-    from protocol.common import Image, NDArray
-    from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
-    from services.mesh.config import MeshConfig, open_session
-    from services.mesh.runtime import call
-
     zenoh_file = None
     if not shm:
         zenoh_file = str(creds.parent / "no-shm.json5")
         Path(zenoh_file).write_text('{ scouting: { multicast: { enabled: false } }, transport: { shared_memory: { enabled: false } } }\n')
-    plain_ep, tls_ep = f"tcp/127.0.0.1:{_free_port()}", f"tls/127.0.0.1:{_free_port()}"
-    ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(plain_ep, tls_ep, str(creds), zenoh_file, ready, stop), daemon=True)
-    proc.start()
-    if not ready.wait(60):
-        raise SystemExit("bench server did not start")
-    sessions = {"plain": open_session(MeshConfig(connect=[plain_ep], prefix=PREFIX, config_file=zenoh_file)),
-                "secure": open_session(MeshConfig(connect=[tls_ep], prefix=PREFIX, secure=str(creds), principal="operator",
-                                                  config_file=zenoh_file))}
+    plain_ep, tls_ep = harness.loopback("tcp"), harness.loopback("tls")
+    with harness.serve_in_child(_serve, plain_ep, tls_ep, str(creds), zenoh_file), ExitStack() as sessions:
+        plain = harness.Mesh(plain_ep, PREFIX).session(["embedding"], config_file=zenoh_file)
+        sessions.enter_context(plain)
+        secure = harness.Mesh(tls_ep, PREFIX).session(["embedding"], config_file=zenoh_file, secure=str(creds),
+                                                      principal="operator")
+        sessions.enter_context(secure)
+        _compare({"plain": plain, "secure": secure}, n, window, shm)
+
+
+def _compare(sessions: dict, n: int, window: int, shm: bool) -> None:
+    from protocol import keys
+    from protocol.codec import encode
+    from protocol.common import Image, NDArray
+    from protocol.embedding import LmdEmbedReply, LmdEmbedRequest
+    from services.mesh.runtime import call
+
     print(f"call round trip, plain tcp/ vs secure tls/ + mutual certificates + user/password + ACL (n={n}, "
           f"throughput with {window} in flight, shared memory {'on, as on one host' if shm else 'off, as between hosts'})")
     print(f"{'payload':>8} {'tcp_p50':>8} {'tls_p50':>8} {'tcp_p99':>8} {'tls_p99':>8} {'p50_x':>6} {'p99_x':>6} "
@@ -121,21 +116,17 @@ def run(n: int, window: int, creds: Path, shm: bool) -> None:
                 call(session, key, req, LmdEmbedReply, timeout=5.0)
                 times[name].append(time.perf_counter() - t0)
         thru = {name: _throughput(s, key, encode(req), n, window) for name, s in sessions.items()}
-        p50 = {k: statistics.median(v) * 1e6 for k, v in times.items()}
-        p99 = {k: float(np.percentile(v, 99)) * 1e6 for k, v in times.items()}
-        p50_ratio[size] = p50["secure"] / p50["plain"]
+        p50 = {k: harness.percentile(v, 50, harness.US) for k, v in times.items()}
+        p99 = {k: harness.percentile(v, 99, harness.US) for k, v in times.items()}
+        p50_ratio[size] = harness.ratio(p50["secure"], p50["plain"])
         print(f"{size:>8} {p50['plain']:>8.0f} {p50['secure']:>8.0f} {p99['plain']:>8.0f} {p99['secure']:>8.0f} "
-              f"{p50_ratio[size]:>6.2f} {p99['secure'] / p99['plain']:>6.2f} {thru['plain']:>10.0f} {thru['secure']:>10.0f} "
-              f"{thru['secure'] / thru['plain']:>6.2f}")
+              f"{p50_ratio[size]:>6.2f} {harness.ratio(p99['secure'], p99['plain']):>6.2f} {thru['plain']:>10.0f} "
+              f"{thru['secure']:>10.0f} {harness.ratio(thru['secure'], thru['plain']):>6.2f}")
     print(f"secure profile at 10 KB: median round trip {100 * (p50_ratio[10_000] - 1):+.0f}% over plain TCP")
-    for session in sessions.values():
-        session.close()
-    stop.set()
-    proc.join(10)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=2000, help="round trips per payload size and profile")
     ap.add_argument("--window", type=int, default=16, help="calls in flight in the throughput runs")
     ap.add_argument("--shm", choices=["on", "off", "both"], default="both",
@@ -144,11 +135,13 @@ def main() -> None:
     from services.mesh import secure
 
     creds = Path(tempfile.mkdtemp(prefix="bench-tls-")) / "out"
-    subprocess.run(["bash", str(ROOT / "deploy" / "certs" / "make_certs.sh"), "--out", str(creds), secure.OPERATOR, "embedding"],
+    subprocess.run(["bash", str(harness.ROOT / "deploy" / "certs" / "make_certs.sh"), "--out", str(creds), secure.OPERATOR, "embedding"],
                    check=True, capture_output=True, timeout=60)
-    for shm in {"on": [True], "off": [False], "both": [True, False]}[a.shm]:
-        run(a.n, a.window, creds, shm)
-    shutil.rmtree(creds.parent, ignore_errors=True)
+    try:
+        for shm in {"on": [True], "off": [False], "both": [True, False]}[a.shm]:
+            run(a.n, a.window, creds, shm)
+    finally:
+        shutil.rmtree(creds.parent, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -11,24 +11,22 @@ mesh call into NNQL ``q_values``, the rest of the handler, the codec (encode + d
 and reply, measured here) and what is left: transport and the server's worker hand-off.
 
 (b) NNQL ``query`` time at 1,000, 10,000 and 100,000 centres of the same kind, batch 1 and 256,
-one thread (bench_nnql.py compares it with numpy baselines on uniform vectors).
+one thread (bench_nnql compares it with numpy baselines on uniform vectors).
 
 Printed only: the machine is shared and noisy. BLAS/OpenMP threads are set to 1 before numpy is
 imported, here and (by inheritance) in the child.
 
-    .venv/bin/python benchmarks/bench_teacher.py [--centres 20000] [--seconds 10]
+    python -m benchmarks.timings.bench_teacher [--centres 20000] [--seconds 10] [--nnql-sizes 1000 10000 100000]
 """
 
 from __future__ import annotations
 
-import os
+from benchmarks import harness
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+harness.one_thread()  # before numpy, here and (by inheritance) in the child
 
 import argparse  # noqa: E402
-import multiprocessing as mp  # noqa: E402
-import socket  # noqa: E402
+import os  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -46,12 +44,6 @@ LATENCY_CALLS = 300
 TARGET_RATIO = 0.50
 """mesh / in-process at batch 256: the bar bench_sim sets for batched mesh calls (the teacher's
 issue sets none of its own)"""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rre_like(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -85,45 +77,18 @@ def write_table(data_dir: Path, n_centres: int, rng: np.random.Generator) -> Pat
     return table.save(teacher_path(data_dir, WORKSPACE), meta={"workspace": WORKSPACE, "embedding_model": "synthetic"})
 
 
-def _server(endpoint: str, data_dir: str, ready, stop) -> None:
+def _serve(cfg, data_dir: str) -> list:
+    """In the child, beside the router: the teacher Service wired as its ``main`` wires it."""
     import torch
 
-    from services.mesh.config import MeshConfig, open_session
+    from services.mesh.config import open_session
     from services.mesh.runtime import Service
     from services.teacher.service import Teacher, serve_teacher
 
     torch.set_num_threads(1)
-    router = open_session(MeshConfig(listen=[endpoint]), mode="router")
-    svc = Service(open_session(MeshConfig(connect=[endpoint], prefix=PREFIX)), "teacher", prefix=PREFIX)
+    svc = Service(open_session(cfg), "teacher", prefix=PREFIX)
     serve_teacher(svc, Teacher(svc.session, data_dir, PREFIX))
-    ready.set()
-    stop.wait(900)
-    svc.close()
-    router.close()
-
-
-def latencies(fn, calls: int, seconds: float) -> np.ndarray:
-    """Seconds per call of ``fn``, after 5 warm-up calls: ``calls`` calls or ``seconds``, whichever ends first."""
-    for _ in range(5):
-        fn()
-    out = []
-    deadline = time.perf_counter() + seconds
-    while len(out) < calls and time.perf_counter() < deadline:
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
-    return np.array(out)
-
-
-def rate(fn, n_items: int, seconds: float) -> float:
-    """Items per second of ``fn`` (n_items per call) over ``seconds`` (at least 3 calls), after one warm-up."""
-    fn()
-    t0 = time.perf_counter()
-    calls = 0
-    while time.perf_counter() - t0 < seconds or calls < 3:
-        fn()
-        calls += 1
-    return calls * n_items / (time.perf_counter() - t0)
+    return [svc]
 
 
 def bench_ranks(n_centres: int, seconds: float, rng: np.random.Generator) -> float:
@@ -138,8 +103,7 @@ def _bench_ranks(tmp: Path, n_centres: int, seconds: float, rng: np.random.Gener
     from protocol.codec import decode, encode
     from protocol.common import NDArray
     from protocol.teacher import RanksReply, RanksRequest
-    from services.mesh.config import MeshConfig, open_session
-    from services.mesh.runtime import ask, wait_for
+    from services.mesh.runtime import ask
     from services.teacher.service import Teacher
 
     t = time.perf_counter()
@@ -148,16 +112,8 @@ def _bench_ranks(tmp: Path, n_centres: int, seconds: float, rng: np.random.Gener
           f"{DIM} at {path} ({path.stat().st_size / 1e6:.0f} MB, {time.perf_counter() - t:.1f} s to build); "
           "router + teacher Service in a spawned child, client here; torch threads 1 on both sides")
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_server, args=(endpoint, str(tmp), ready, stop), daemon=True)
-    proc.start()
-    try:
-        if not ready.wait(120):
-            raise SystemExit("teacher server did not start")
-        session = open_session(MeshConfig(connect=[endpoint], prefix=PREFIX))
-        wait_for(session, ["teacher"], timeout=30.0, prefix=PREFIX)
+    with harness.router_in_child(_serve, str(tmp), prefix=PREFIX, name="teacher server") as mesh, \
+            mesh.session(["teacher"], timeout=30.0) as session:
         local = Teacher(None, tmp, PREFIX)  # the session is used only for images, not sent here
         nnql, _ = local.model(WORKSPACE)
 
@@ -172,53 +128,49 @@ def _bench_ranks(tmp: Path, n_centres: int, seconds: float, rng: np.random.Gener
         got, want = through_mesh(req1), local.ranks(req1, WORKSPACE)
         assert np.array_equal(got.ranks.to_numpy(), want.ranks.to_numpy()), "mesh and in-process answers differ"
 
-        mesh_lat = latencies(lambda: through_mesh(req1), LATENCY_CALLS, seconds)
-        local_lat = latencies(lambda: local.ranks(req1, WORKSPACE), LATENCY_CALLS, seconds)
-        q_lat = latencies(lambda: nnql.q_values(x1), LATENCY_CALLS, seconds)
+        mesh_lat = harness.latencies(lambda: through_mesh(req1), LATENCY_CALLS, seconds)
+        local_lat = harness.latencies(lambda: local.ranks(req1, WORKSPACE), LATENCY_CALLS, seconds)
+        q_lat = harness.latencies(lambda: nnql.q_values(x1), LATENCY_CALLS, seconds)
         reply1 = local.ranks(req1, WORKSPACE)
 
         def codec() -> None:
             decode(encode(req1), RanksRequest)
             decode(encode(reply1), RanksReply)
 
-        codec_lat = latencies(codec, LATENCY_CALLS, seconds)
-        p = lambda a, q: 1e3 * float(np.percentile(a, q))  # noqa: E731
+        codec_lat = harness.latencies(codec, LATENCY_CALLS, seconds)
+        p = lambda a, q: harness.percentile(a, q, harness.MS)  # noqa: E731
         print(f"{'one state':<10} {'calls':>5} {'p50_ms':>7} {'p99_ms':>7}")
         print(f"{'in-proc':<10} {len(local_lat):>5} {p(local_lat, 50):>7.2f} {p(local_lat, 99):>7.2f}")
         print(f"{'mesh':<10} {len(mesh_lat):>5} {p(mesh_lat, 50):>7.2f} {p(mesh_lat, 99):>7.2f}")
-        print(f"mesh / in-process latency: p50 x{p(mesh_lat, 50) / p(local_lat, 50):.1f}, "
-              f"p99 x{p(mesh_lat, 99) / p(local_lat, 99):.1f}")
+        print(f"mesh / in-process latency: p50 x{harness.ratio(p(mesh_lat, 50), p(local_lat, 50)):.1f}, "
+              f"p99 x{harness.ratio(p(mesh_lat, 99), p(local_lat, 99)):.1f}")
         rest = p(mesh_lat, 50) - p(local_lat, 50) - p(codec_lat, 50)
         print(f"where the one-state p50 goes (ms): NNQL q_values {p(q_lat, 50):.2f}, rest of the handler "
               f"{p(local_lat, 50) - p(q_lat, 50):.2f}, codec {p(codec_lat, 50):.2f}, "
               f"transport + hand-off {rest:.2f}")
 
         req_b, _ = request(BATCH)
-        local_rate = rate(lambda: local.ranks(req_b, WORKSPACE), BATCH, seconds / 2)
-        mesh_rate = rate(lambda: through_mesh(req_b), BATCH, seconds / 2)
+        local_rate = harness.rate(lambda: local.ranks(req_b, WORKSPACE), BATCH, seconds / 2, min_calls=3)
+        mesh_rate = harness.rate(lambda: through_mesh(req_b), BATCH, seconds / 2, min_calls=3)
         print(f"\n{'batch':>5} {'in-proc st/s':>13} {'mesh st/s':>10} {'ratio':>6}")
-        print(f"{BATCH:>5} {local_rate:>13.0f} {mesh_rate:>10.0f} {mesh_rate / local_rate:>6.2f}")
-        session.close()
-    finally:
-        stop.set()
-        proc.join(10)
-    return mesh_rate / local_rate
+        print(f"{BATCH:>5} {local_rate:>13.0f} {mesh_rate:>10.0f} {harness.ratio(mesh_rate, local_rate):>6.2f}")
+    return harness.ratio(mesh_rate, local_rate)
 
 
-def bench_nnql(rng: np.random.Generator) -> None:
-    """Part (b)."""
+def bench_nnql(rng: np.random.Generator, sizes: list[int]) -> None:
+    """Part (b), at each table size of ``sizes``."""
     from protocol.actions import NUM_ACTIONS
     from services.teacher.nnql import NNQL
 
     print(f"\n(b) NNQL query (k nearest + weights), RRE-like centres of dim {DIM}, one thread; "
           "median and best over the repetitions")
     print(f"{'centres':>8} {'batch':>5} {'reps':>4} {'median_ms':>10} {'best_ms':>8} {'states/s':>9}")
-    for size in NNQL_SIZES:
+    for size in sizes:
         table = NNQL.from_arrays(rre_like(size, rng), np.zeros((size, NUM_ACTIONS), np.float32))
         for batch in (1, BATCH):
             x = rre_like(batch, rng)
             calls = 50 if batch == 1 else (5 if size <= 10_000 else 3)
-            t = latencies(lambda: table.query(x), calls, 5.0) if batch == 1 else _few(lambda: table.query(x), calls)
+            t = harness.latencies(lambda: table.query(x), calls, 5.0) if batch == 1 else _few(lambda: table.query(x), calls)
             med = float(np.median(t))
             print(f"{size:>8} {batch:>5} {len(t):>4} {med * 1e3:>10.2f} {t.min() * 1e3:>8.2f} {batch / med:>9.0f}")
 
@@ -235,9 +187,10 @@ def _few(fn, calls: int) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--centres", type=int, default=20_000, help="centres in the served table")
     ap.add_argument("--seconds", type=float, default=10.0, help="upper bound on each one-state latency run, s")
+    ap.add_argument("--nnql-sizes", type=int, nargs="+", default=NNQL_SIZES, help="(b): table sizes (default 1000 10000 100000)")
     a = ap.parse_args()
     import torch
 
@@ -246,7 +199,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     print(f"bench_teacher: torch {torch.__version__}, threads {torch.get_num_threads()}, {os.cpu_count()} cores")
     ratio = bench_ranks(a.centres, a.seconds, rng)
-    bench_nnql(rng)
+    bench_nnql(rng, a.nnql_sizes)
     print("\ntargets")
     v = "meets" if ratio >= TARGET_RATIO else "MISSES"
     print(f"  mesh / in-process throughput at batch {BATCH}: {100 * ratio:.0f}% ({v} the >= {100 * TARGET_RATIO:.0f}% "
