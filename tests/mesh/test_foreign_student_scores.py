@@ -1,0 +1,172 @@
+"""The foreign student (examples/foreign_student/student.py) scores above random through the
+evaluator, on real services (issue 19: "still scores above random by the same margin, through
+the evaluator, in a test").
+
+On a real router on loopback, in this process: the simulator ('apartment'), the oracle, the
+embedding service over a small but real LMD classifier trained here (40 maps per cell, 3 epochs,
+width 8: held-out top-1 about 0.6 in about 8 s on 2 cores), the transfer module's data set service
+(``kd/{ws}/dataset``) and the evaluator. The data set is the transfer module's own collection
+(``services/distill/rollouts.collect``: its episodes, epsilon, canonical frame and store) with
+the oracle in the teacher's seat: the target of every visited state is the oracle's best action,
+one-hot, as in the throwaway harness this test replaces (docs/decisions.md, "The foreign student,
+first tested on a throwaway harness": 1,795 raw samples; 77.0 % against random 23.0 % on 100
+episodes, seed 3, 50 steps). The student runs as its own process with ``python -I``, so that
+nothing of the project is importable to it, and both planners are scored by ``eval/{ws}/score``
+on the same 100 seeded test episodes.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocol import keys
+from protocol.evaluate import ScoreReply, ScoreRequest
+from protocol.oracle import BestActionRequest
+from protocol.sim import ObserveSpec
+from services.distill import rollouts
+from services.distill.collect import MeshKdEnv
+from services.distill.rollouts import Batch
+from services.mesh.config import open_session
+from services.mesh.runtime import Service, alive, ask, wait_for
+
+WS = "apartment"
+NAME = "numpy_softmax"
+STUDENT = Path(__file__).resolve().parents[2] / "examples" / "foreign_student" / "student.py"
+EPISODES, SEED, STEP_LIMIT = 100, 3, 50
+"""the test episodes of both scores: the old harness's"""
+MARGIN = 0.40
+"""the least lead of the foreign student over random, success rate (0..1): measured here 0.76
+(92.0 % against 16.0 %, 631 raw samples, 420 merged; the whole test 26 s on 2 loaded cores), by
+the old harness 0.54; 0.40 leaves room for another CPU's classifier and a shorter fit"""
+
+
+class OracleLabels(MeshKdEnv):
+    """The transfer module's ``KdEnv`` on the mesh with the oracle in the teacher's seat: ``ranks``
+    answers the oracle's best action at each live episode's pose (robot frame) as a one-hot Q and
+    target, so that ``collect`` drives the episodes by it (with its epsilon) and stores it. The
+    episodes observe local maps only (the teacher's first-person images are not needed)."""
+
+    @property
+    def _spec(self) -> ObserveSpec:
+        return ObserveSpec(fpv=False, local_map=True, local_map_size=self.config.local_map_size)
+
+    def _batch(self, obs) -> Batch:
+        self.poses = [s.pose for s in obs.states if not s.done]  # collect_round asks ranks for exactly these
+        maps = np.array(obs.local_map.array.to_numpy())
+        return Batch(ids=[s.episode for s in obs.states], steps=np.array([s.step for s in obs.states], dtype=np.int64),
+                     safe=np.array([s.safe for s in obs.states], dtype=bool).reshape(-1, 13),
+                     done=np.array([s.done for s in obs.states], dtype=bool), fpv=np.zeros((len(maps), 0), np.uint8),
+                     local_map=maps)
+
+    def ranks(self, fpv, safe):
+        assert len(self.poses) == len(safe)
+        best = self._ask(keys.ORACLE_BEST_ACTION, BestActionRequest(poses=self.poses)).actions
+        one_hot = np.zeros((len(best), 13), np.float32)
+        one_hot[np.arange(len(best)), best] = 1.0
+        return one_hot, one_hot
+
+
+def train_lmd_classifier(data_dir: Path) -> dict:
+    """A small real LMD classifier of the apartment into ``data_dir/models``; its metrics."""
+    from services.core import motion
+    from services.embedding import train_lmd
+    from services.embedding.places import PlaceGrid
+    from services.sim import localmap
+    from services.sim.workspaces import load_workspace
+
+    ws = load_workspace(WS)
+    config = train_lmd.Config(workspace=WS, data_dir=str(data_dir), epochs=3, per_class=40, val_per_class=4, threads=1,
+                              width=8, augment=False)  # the quick demo profile's budget (services/demo.py), narrower
+
+    def render(poses, kind, *, size, noise=False, seed=0):
+        return localmap.render_local_map(ws, poses, size=size)
+
+    return train_lmd.train(config, render, PlaceGrid.from_bbox(ws.free_bbox()), lambda x, y: motion.disk_fits(ws, x, y))
+
+
+@pytest.fixture
+def mesh(sim, router, client, mesh_cfg, tmp_path):
+    """Oracle, embedding, data set service and evaluator beside conftest's simulator, the LMD
+    classifier trained and the data set collected into ``tmp_path``."""
+    from services.distill.service import Datasets, serve_datasets
+    from services.embedding.service import Embedder, serve_embedder
+    from services.evaluate.service import Evaluator, serve_evaluator
+    from services.oracle.service import Oracle, serve_oracle
+
+    t0 = time.monotonic()
+    lmd = train_lmd_classifier(tmp_path)
+    print(f"LMD classifier: held-out top-1 {lmd['lmd_top1']:.3f} in {lmd['train_seconds']:.1f} s")
+    assert lmd["lmd_top1"] > 0.3, lmd
+    with ExitStack() as stack:
+        def service(name: str) -> Service:
+            return stack.enter_context(Service(open_session(mesh_cfg), name, prefix=mesh_cfg.prefix))
+
+        oracle = service("oracle")
+        serve_oracle(oracle, Oracle(oracle.session, mesh_cfg.prefix, cache_dir=None))
+        serve_embedder(service("embedding"), Embedder(tmp_path))
+        evaluator = service("evaluate")
+        serve_evaluator(evaluator, Evaluator(evaluator.session, mesh_cfg.prefix, tmp_path))
+        wait_for(client, ["sim", "oracle", "embedding", "evaluate"], timeout=30.0, prefix=mesh_cfg.prefix)
+        config = rollouts.Config(workspace=WS, seed=0, episodes=64, parallel=64, step_limit=30, epsilon=0.1,
+                                 data_dir=str(tmp_path))
+        collected = rollouts.collect(config, OracleLabels(client, WS, config, mesh_cfg.prefix))
+        print(f"data set: {collected['raw_samples']} raw samples of {collected['episodes']} episodes in "
+              f"{collected['seconds']:.1f} s; mesh ready after {time.monotonic() - t0:.1f} s")
+        assert collected["raw_samples"] >= 300, collected
+        serve_datasets(service("distill"), Datasets(tmp_path))
+        yield client
+
+
+@pytest.fixture
+def foreign_student(mesh, mesh_cfg, tmp_path):
+    """The foreign student as its own process (``python -I``, from a folder of its own), once its
+    token ``alive/student/{NAME}`` is up; its log's path. SIGTERM at the end (then SIGKILL)."""
+    folder = tmp_path / "student"
+    folder.mkdir()
+    log = folder / "student.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-I", str(STUDENT), "--name", NAME, "--workspace", WS, "--connect",
+                                 mesh_cfg.connect[0], "--prefix", mesh_cfg.prefix, "--wait", "30", "--max-seconds", "300"],
+                                cwd=folder, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60.0
+        while ("student", NAME) not in alive(mesh, mesh_cfg.prefix, "student", timeout=1.0):
+            assert proc.poll() is None, f"the student exited ({proc.returncode}):\n{log.read_text()[-3000:]}"
+            assert time.monotonic() < deadline, f"no token alive/student/{NAME} within 60 s:\n{log.read_text()[-3000:]}"
+            time.sleep(0.1)
+        yield log
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
+
+
+def score(session, prefix: str, planner: str) -> ScoreReply:
+    return ask(session, keys.EVAL_SCORE, ScoreRequest(planner=planner, episodes=EPISODES, seed=SEED, step_limit=STEP_LIMIT),
+               timeout=120.0, prefix=prefix, workspace=WS)
+
+
+def test_the_foreign_student_scores_above_random_through_the_evaluator(mesh, foreign_student, mesh_cfg):
+    t0 = time.monotonic()
+    student = score(mesh, mesh_cfg.prefix, f"student:{NAME}")
+    rand = score(mesh, mesh_cfg.prefix, "random")
+    trained = [line for line in foreign_student.read_text().splitlines() if "trained" in line or "downloaded" in line]
+    print(*trained, sep="\n")
+    for r in (student, rand):
+        print(f"{r.planner}: success {100 * r.success_rate:.1f} % [{100 * r.success_ci95[0]:.1f}, "
+              f"{100 * r.success_ci95[1]:.1f}], SPL {r.spl:.3f} ({r.episodes} episodes, seed {r.seed})")
+    print(f"scored in {time.monotonic() - t0:.1f} s")
+    assert (student.episodes, rand.episodes, student.seed, rand.seed) == (EPISODES, EPISODES, SEED, SEED)
+    assert student.success_rate >= rand.success_rate + MARGIN, (student, rand)
