@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 import socket
+from pathlib import Path
 
 import pytest
 
 from services.mesh.config import MeshConfig, open_session
+
+HERE = Path(__file__).resolve().parent
+ROUTER_FOLDERS = ("mesh", "secure", "smoke")
+"""folders of tests/ whose every test starts a Zenoh router (or a whole mesh) on 127.0.0.1"""
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark each test of ``ROUTER_FOLDERS`` ``router``, so that ``pytest -m "not router"`` runs the rest.
+
+    A test file directly in tests/unit/ is refused: pytest (import mode prepend, no ``__init__.py``)
+    would put tests/unit/ on ``sys.path``, and its folders, named as the packages they test, would
+    import as namespace packages: Stable-Baselines3 then takes tests/unit/gym/ for OpenAI Gym.
+    """
+    for item in items:
+        path = Path(item.path).resolve()
+        if path.parent == HERE / "unit":
+            raise pytest.UsageError(f"{path}: a unit test goes into tests/unit/<package>/, not tests/unit/ itself")
+        if HERE in path.parents and path.relative_to(HERE).parts[0] in ROUTER_FOLDERS:
+            item.add_marker(pytest.mark.router)
 
 
 def free_port() -> int:

@@ -4,7 +4,7 @@ student's ``fetch_dataset`` (services/student/jobs.py) over it.
 
 The stores hold samples of a few places (descriptors alike within a place), so that the merged data
 set is smaller than the raw one; what each page must hold is computed here from the store and
-``merge`` (the merged set's rule is tested in tests/unit/test_distill.py).
+``merge`` (the merged set's rule is tested in tests/unit/distill/test_merge.py).
 
 One router serves the module; each test has its own key prefix, service and data folder.
 """

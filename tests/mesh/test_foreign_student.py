@@ -1,8 +1,9 @@
 """The foreign student (examples/foreign_student/student.py) as a real process on a real mesh: it
 downloads the real transfer module's data set (``Datasets`` over a ``KdStore`` written here),
-trains, and serves ``student/{name}/{ws}/act`` through a fake ``embed/{ws}/lmd`` that reads the
-place and phi from each local map's corner pixel (red = place, green = m, blue = 14 + j:
-``phi = 30*m + j`` degrees, j in -14..14), so that no torch model is needed.
+trains, and serves ``student/{name}/{ws}/act`` through a fake ``embed/{ws}/lmd``
+(``tests.fakes.FakeLmd``) that reads the place and phi from each local map's corner pixel (red =
+place, green = m, blue = 14 + j: ``phi = 30*m + j`` degrees, j in -14..14), so that no torch model
+is needed.
 
 The data set: ``PLACES`` places, each with its own descriptor (5 non-zero entries, as the embedding's
 top-5), canonical safe mask and best canonical action; its samples' targets are peaked on the best
@@ -29,7 +30,6 @@ from protocol import keys
 from protocol.actions import canonical_to_robot_actions, robot_to_canonical_actions
 from protocol.codec import decode_error, encode
 from protocol.common import ErrorCode, Image, NDArray, Pose
-from protocol.embedding import LmdEmbedReply
 from protocol.mesh import HealthReply, HealthRequest
 from protocol.sim import EpisodeState, Observations
 from protocol.student import StudentActReply, StudentActRequest
@@ -37,15 +37,14 @@ from services.distill.service import Datasets, serve_datasets
 from services.distill.store import KdStore, store_path
 from services.evaluate.episodes import StudentPlanner
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import RemoteError, Service, ServiceError, alive, ask
+from services.mesh.runtime import RemoteError, Service, alive, ask
 from tests.conftest import free_port
+from tests.fakes import FakeLmd, corner_maps, raw
 
 WS = "apartment"
 NAME = "numpy_softmax"
 STUDENT = Path(__file__).resolve().parents[2] / "examples" / "foreign_student" / "student.py"
 PLACES = 10
-SIZE = 16
-"""local map side, pixels"""
 
 _rng = np.random.default_rng(5)
 DESC = np.zeros((PLACES, 50), np.float32)
@@ -68,30 +67,6 @@ def write_store(data_dir: Path, per_place: int = 6) -> KdStore:
         st.add(f"kd-0-{i // 4}", i % 4, DESC[p], float(rng.uniform(-180.0, 540.0)), (t / t.sum()).astype(np.float32), SAFE[p])
     st.save(store_path(data_dir, WS))
     return st
-
-
-def fake_lmd(req, workspace: str) -> LmdEmbedReply:
-    if req.maps.format != "raw":
-        raise ServiceError("bad_request", "this fake reads raw maps only", "maps.format")
-    a = req.maps.array.to_numpy()
-    a = a[None] if a.ndim == 3 else a
-    place = a[:, 0, 0, 0].astype(int)
-    if (place >= PLACES).any():
-        raise ServiceError("bad_request", f"no place {place.max()}", "maps.array")
-    phi = 30.0 * a[:, 0, 0, 1].astype(float) + (a[:, 0, 0, 2].astype(float) - 14.0)
-    return LmdEmbedReply(phi_deg=phi.tolist(), rre=NDArray.of(DESC[place]), top1=place.tolist(), k=5, model="fake-lmd")
-
-
-def maps(places, m, jitter=None) -> np.ndarray:
-    places, m = np.asarray(places), np.asarray(m)
-    jitter = np.zeros(len(places), int) if jitter is None else np.asarray(jitter)
-    out = np.full((len(places), SIZE, SIZE, 3), 90, np.uint8)
-    out[:, 0, 0] = np.c_[places, m % 12, 14 + jitter]
-    return out
-
-
-def raw(a: np.ndarray) -> Image:
-    return Image(format="raw", array=NDArray.of(a))
 
 
 class Mesh:
@@ -125,7 +100,7 @@ def mesh(tmp_path_factory):
     distill = Service(open_session(cfg), "distill", prefix=cfg.prefix)
     serve_datasets(distill, Datasets(folder))
     emb = Service(open_session(cfg), "embedding", prefix=cfg.prefix)
-    emb.serve(keys.EMBED_LMD, fake_lmd)
+    emb.serve(keys.EMBED_LMD, FakeLmd(DESC))
     emb.ready()
     session = open_session(cfg)
     err = folder / "student.err"
@@ -180,7 +155,7 @@ def test_the_foreign_student_imports_only_the_standard_library_zenoh_msgpack_and
 def test_replies_decode_as_student_act_replies_with_safe_actions_and_masked_probabilities(mesh):
     places, m, jitter, safe = _rows(1)
     safe[0] = False
-    reply = mesh.act(raw(maps(places, m, jitter)), safe)
+    reply = mesh.act(raw(corner_maps(places, m, jitter)), safe)
     assert isinstance(reply, StudentActReply) and len(reply.actions) == len(places)
     p = reply.probs.to_numpy()
     assert p.dtype == np.float32 and p.shape == (len(places), 13)
@@ -198,7 +173,7 @@ def test_rows_carried_back_to_the_canonical_frame_are_the_same_at_every_phi(mesh
     for place in range(PLACES):
         canon_safe = SAFE[place][None].repeat(12, axis=0)
         robot_safe = canonical_to_robot_actions(canon_safe, phi)
-        reply = mesh.act(raw(maps(np.full(12, place), m, jitter)), robot_safe)
+        reply = mesh.act(raw(corner_maps(np.full(12, place), m, jitter)), robot_safe)
         back = robot_to_canonical_actions(reply.probs.to_numpy(), phi)
         np.testing.assert_allclose(back, back[:1].repeat(12, axis=0), rtol=1e-6, atol=1e-8, err_msg=f"place {place}")
         one_hot = np.zeros((12, 13))
@@ -211,7 +186,7 @@ def test_the_answer_is_the_data_sets_best_action_carried_into_the_robot_frame(me
     places = np.repeat(np.arange(PLACES), 12)
     m = np.tile(np.arange(12), PLACES)
     phi = 30.0 * m
-    reply = mesh.act(raw(maps(places, m)), canonical_to_robot_actions(SAFE[places], phi))
+    reply = mesh.act(raw(corner_maps(places, m)), canonical_to_robot_actions(SAFE[places], phi))
     best = BEST[places]
     assert reply.actions == np.where(best == 0, 0, 1 + (best - 1 + m) % 12).tolist()
 
@@ -220,7 +195,7 @@ def test_the_student_planner_scores_the_foreign_student_by_its_name(mesh):
     places, m, jitter, safe = _rows(2, 5)
     states = [EpisodeState(episode=f"eval-0-{i}", step=0, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
                            done=False, success=False, path_length_m=0.0, collisions=0) for i, s in enumerate(safe)]
-    obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
+    obs = Observations(workspace=WS, states=states, local_map=raw(corner_maps(places, m, jitter)))
     planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix, temperature=0.0)
     assert planner.act(states, obs, list(range(5))) == mesh.act(obs.local_map, safe).actions
 
@@ -228,7 +203,7 @@ def test_the_student_planner_scores_the_foreign_student_by_its_name(mesh):
 def test_at_a_temperature_the_foreign_student_draws_by_the_requests_draws_as_the_schema_says(mesh):
     places, m, jitter, safe = _rows(3, 40)
     draws = np.random.default_rng(3).random(len(places))
-    reply = mesh.act(raw(maps(places, m, jitter)), safe, temperature=0.5, draws=draws)
+    reply = mesh.act(raw(corner_maps(places, m, jitter)), safe, temperature=0.5, draws=draws)
     p = reply.probs.to_numpy().astype(np.float64)
     for a, row, s, u in zip(reply.actions, p, safe, draws):
         if not s.any():
@@ -242,7 +217,7 @@ def test_at_a_temperature_the_foreign_student_draws_by_the_requests_draws_as_the
 @pytest.mark.parametrize("field,value", [("temperature", -1.0), ("temperature", True), ("draws", "x")])
 def test_a_bad_temperature_or_draws_is_bad_request_on_its_field(mesh, field, value):
     places, m, jitter, safe = _rows(4, 2)
-    req = StudentActRequest(local_maps=raw(maps(places, m, jitter)), safe=NDArray.of(safe))
+    req = StudentActRequest(local_maps=raw(corner_maps(places, m, jitter)), safe=NDArray.of(safe))
     wire = msgpack.unpackb(encode(req), raw=False)
     wire[field] = value
     err = _raw_query(mesh, msgpack.packb(wire, use_bin_type=True))
@@ -261,25 +236,25 @@ def _raw_query(mesh, payload: bytes):
 
 def test_a_safe_mask_of_the_wrong_shape_is_bad_request_on_safe_then_a_good_request_is_answered(mesh):
     with pytest.raises(RemoteError) as info:
-        mesh.act(raw(maps([0, 1], [0, 0])), np.ones((2, 12), bool))
+        mesh.act(raw(corner_maps([0, 1], [0, 0])), np.ones((2, 12), bool))
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "safe")
-    assert len(mesh.act(raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool)).actions) == 2
+    assert len(mesh.act(raw(corner_maps([0, 1], [0, 0])), np.ones((2, 13), bool)).actions) == 2
 
 
 def test_a_payload_without_schema_version_is_bad_request_on_schema_version_then_a_good_request_is_answered(mesh):
     err = _raw_query(mesh, msgpack.packb({"local_maps": None, "safe": None}))
     assert (err.code, err.field) == (ErrorCode.bad_request, "schema_version")
-    assert len(mesh.act(raw(maps([3], [4])), np.ones((1, 13), bool)).actions) == 1
+    assert len(mesh.act(raw(corner_maps([3], [4])), np.ones((1, 13), bool)).actions) == 1
 
 
 def test_a_payload_that_is_not_msgpack_is_bad_request_then_a_good_request_is_answered(mesh):
     err = _raw_query(mesh, b"\xc1 not msgpack")
     assert err.code == ErrorCode.bad_request
-    assert len(mesh.act(raw(maps([3], [4])), np.ones((1, 13), bool)).actions) == 1
+    assert len(mesh.act(raw(corner_maps([3], [4])), np.ones((1, 13), bool)).actions) == 1
 
 
 def test_local_maps_the_embedding_refuses_are_bad_request_on_local_maps(mesh):
-    bad = maps([0], [0])
+    bad = corner_maps([0], [0])
     bad[0, 0, 0, 0] = PLACES  # a place the fake does not know
     with pytest.raises(RemoteError) as info:
         mesh.act(raw(bad), np.ones((1, 13), bool))
@@ -292,7 +267,7 @@ def test_health_answers_a_health_reply_that_counts_requests(mesh):
     before = ask_health()
     assert isinstance(before, HealthReply)
     assert (before.service, before.instance, before.workspaces) == ("student", NAME, [WS])
-    mesh.act(raw(maps([0], [0])), np.ones((1, 13), bool))
+    mesh.act(raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     after = ask_health()
     assert after.requests >= before.requests + 2  # the act and this health query
     assert after.uptime_s > before.uptime_s

@@ -183,11 +183,13 @@ def from_schema(node, root: dict, depth: int = 0) -> st.SearchStrategy:
         if "prefixItems" in node:
             return st.tuples(*[from_schema(i, root, depth + 1) for i in node["prefixItems"]]).map(list)
         lo = node.get("minItems", 0)
-        return st.lists(from_schema(node.get("items", True), root, depth + 1), min_size=lo, max_size=max(lo, min(node.get("maxItems", 3), 3)))
+        return st.lists(from_schema(node.get("items", True), root, depth + 1), min_size=lo,
+                        max_size=max(lo, min(node.get("maxItems", 3), 3)))
     if kind == "object":
         props = node.get("properties", {})
         required = set(node.get("required", []))
-        fixed = {k: (st.just(1) if k == "schema_version" else from_schema(v, root, depth + 1)) for k, v in props.items() if k in required or k == "schema_version"}
+        fixed = {k: (st.just(1) if k == "schema_version" else from_schema(v, root, depth + 1))
+                 for k, v in props.items() if k in required or k == "schema_version"}
         optional = {k: from_schema(v, root, depth + 1) for k, v in props.items() if k not in fixed}
         return st.fixed_dictionaries(fixed, optional=optional)
     return RANDOM_STRUCTURE

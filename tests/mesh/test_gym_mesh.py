@@ -128,7 +128,8 @@ def test_a_tiny_ppo_trained_by_the_command_is_scored_by_the_evaluator_as_ppo_nam
     assert (reply.planner, reply.episodes, reply.collisions_per_episode) == ("ppo:tiny", 6, 0.0)  # safe actions only
     planner = make_planner("ppo:tiny", mesh.session, WS, mesh.prefix, data_dir=str(mesh.data_dir))
     here, _ = evaluate(mesh.session, WS, planner, episodes=6, seed=1, prefix=mesh.prefix)
-    as_lists = lambda d: {k: list(d[k]) if k == "success_ci95" else d[k] for k in STABLE_FIELDS}
+    def as_lists(d):
+        return {k: list(d[k]) if k == "success_ci95" else d[k] for k in STABLE_FIELDS}
     assert as_lists(here) == as_lists(reply.model_dump())
 
 

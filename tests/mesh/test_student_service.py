@@ -1,9 +1,9 @@
 """The student service (``student/{name}/{ws}/act``, services/student/service.py) through a real
 router on loopback, with a fake ``embed/{ws}/lmd`` so that no torch classifier is needed.
 
-The fake embedding service reads each local map's corner pixel: red = the place (its descriptor is
-``DESC[place]``), green = m and blue = 14 + j, so that ``phi = 30*m + j`` degrees with j in
--14..14 (``round(phi / 30) = m``). The student's MLP (docs/design.md §7's D -> 2048 -> 1024 -> 13)
+The fake embedding service (``tests.fakes.FakeLmd``) reads each local map's corner pixel: red =
+the place (its descriptor is ``DESC[place]``), green = m and blue = 14 + j, so that
+``phi = 30*m + j`` degrees with j in -14..14 (``round(phi / 30) = m``). The student's MLP (docs/design.md §7's D -> 2048 -> 1024 -> 13)
 is given weights here (``with_best``) so that its best canonical action at place p is ``BEST[p]``,
 and saved with ``save_student`` at ``student_path``. Expected replies are computed in this file
 from the model's canonical probabilities with the shift written out.
@@ -22,23 +22,21 @@ import torch
 
 from protocol import keys
 from protocol.common import ErrorCode, Image, NDArray, Pose
-from protocol.embedding import LmdEmbedReply
 from protocol.mesh import HealthRequest
 from protocol.sim import EpisodeState, Observations
 from protocol.student import StudentActRequest
 from services.evaluate.episodes import StudentPlanner
 from services.mesh.config import open_session
-from services.mesh.runtime import RemoteError, Service, ServiceError, alive, ask, wait_for
+from services.mesh.runtime import RemoteError, Service, alive, ask, wait_for
 from services.student.mlp import build_mlp
 from services.student.service import Student, serve_student
 from services.student.train import FORMAT, save_student, student_path
+from tests.fakes import MAP_SIDE, FakeLmd, corner_maps, raw
 from tests.mesh.conftest import one_router_per_module
 
 WS = "apartment"
 NAME = "mlp"
 PLACES = 8
-SIZE = 16
-"""local map side, pixels (the fake embedding only reads the corner)"""
 
 _rng = np.random.default_rng(0)
 DESC = np.zeros((PLACES, 50), np.float32)
@@ -90,31 +88,6 @@ def save(data_dir, model) -> None:
     save_student(student_path(data_dir, WS, NAME), model, {"format": FORMAT, "workspace": WS, "name": NAME, "d_in": 50})
 
 
-def fake_lmd(req, workspace: str) -> LmdEmbedReply:
-    if req.maps.format != "raw":
-        raise ServiceError("bad_request", "this fake reads raw maps only", "maps.format")
-    a = req.maps.array.to_numpy()
-    a = a[None] if a.ndim == 3 else a
-    if min(a.shape[1:3]) < 8:
-        raise ServiceError("bad_request", f"local maps of at least 8 x 8 pixels, got {list(a.shape)}", "maps.array.shape")
-    place = a[:, 0, 0, 0].astype(int)
-    phi = 30.0 * a[:, 0, 0, 1].astype(float) + (a[:, 0, 0, 2].astype(float) - 14.0)
-    return LmdEmbedReply(phi_deg=phi.tolist(), rre=NDArray.of(DESC[place]), top1=place.tolist(), k=5, model="fake-lmd")
-
-
-def maps(places, m, jitter=None) -> np.ndarray:
-    """uint8 (N, SIZE, SIZE, 3) local maps the fake reads as places ``places`` at phi = 30*m + jitter."""
-    places, m = np.asarray(places), np.asarray(m)
-    jitter = np.zeros(len(places), int) if jitter is None else np.asarray(jitter)
-    out = np.full((len(places), SIZE, SIZE, 3), 90, np.uint8)
-    out[:, 0, 0] = np.c_[places, m % 12, 14 + jitter]
-    return out
-
-
-def raw(a: np.ndarray) -> Image:
-    return Image(format="raw", array=NDArray.of(a))
-
-
 def expected(model, places, m, safe) -> tuple[np.ndarray, np.ndarray]:
     """(actions, probabilities) the student must answer: canonical -> robot (robot action k >= 1
     takes canonical 1 + ((k-1) - m) mod 12; 0 stays), masked, renormalised, first argmax."""
@@ -134,7 +107,7 @@ def expected(model, places, m, safe) -> tuple[np.ndarray, np.ndarray]:
 def mesh(router, client, mesh_cfg, tmp_path):
     """The fake embedding and the student service (data folder tmp_path) on the test's mesh."""
     emb = Service(open_session(mesh_cfg), "embedding", prefix=mesh_cfg.prefix)
-    emb.serve(keys.EMBED_LMD, fake_lmd)
+    emb.serve(keys.EMBED_LMD, FakeLmd(DESC))
     emb.ready()
     session = open_session(mesh_cfg)
     svc = Service(session, "student", instance=NAME, prefix=mesh_cfg.prefix)
@@ -183,7 +156,7 @@ def _cases(seed: int = 1, n: int = 24):
 def test_the_action_is_the_best_safe_action_of_the_canonical_probabilities_shifted_back_by_phi(mesh, models):
     save(mesh.data_dir, models[0])
     places, m, jitter, safe = _cases()
-    reply = act(mesh, raw(maps(places, m, jitter)), safe)
+    reply = act(mesh, raw(corner_maps(places, m, jitter)), safe)
     want_actions, want_p = expected(models[0], places, m, safe)
     assert reply.actions == want_actions.tolist()
     np.testing.assert_allclose(reply.probs.to_numpy(), want_p, rtol=1e-5, atol=1e-7)
@@ -193,7 +166,7 @@ def test_with_every_action_safe_the_answer_is_the_best_canonical_action_carried_
     save(mesh.data_dir, models[0])
     places = np.repeat(np.arange(PLACES), 12)
     m = np.tile(np.arange(12), PLACES)
-    reply = act(mesh, raw(maps(places, m)), np.ones((len(places), 13), bool))
+    reply = act(mesh, raw(corner_maps(places, m)), np.ones((len(places), 13), bool))
     best = BEST[places]
     assert reply.actions == np.where(best == 0, 0, 1 + (best - 1 + m) % 12).tolist()
 
@@ -201,7 +174,7 @@ def test_with_every_action_safe_the_answer_is_the_best_canonical_action_carried_
 def test_probabilities_are_zero_on_unsafe_actions_and_sum_to_one(mesh, models):
     save(mesh.data_dir, models[0])
     places, m, jitter, safe = _cases(2)
-    p = act(mesh, raw(maps(places, m, jitter)), safe).probs.to_numpy()
+    p = act(mesh, raw(corner_maps(places, m, jitter)), safe).probs.to_numpy()
     assert p.dtype == np.float32 and p.shape == (len(places), 13)
     assert (p[~safe] == 0).all()
     has = safe.any(axis=1)
@@ -212,14 +185,14 @@ def test_probabilities_are_zero_on_unsafe_actions_and_sum_to_one(mesh, models):
 def test_every_action_is_safe_and_a_row_with_no_safe_action_answers_0(mesh, models):
     save(mesh.data_dir, models[0])
     places, m, jitter, safe = _cases(3)
-    actions = act(mesh, raw(maps(places, m, jitter)), safe).actions
+    actions = act(mesh, raw(corner_maps(places, m, jitter)), safe).actions
     assert actions[0] == 0 and not safe[0].any()
     assert all(safe[i, a] for i, a in enumerate(actions) if safe[i].any())
 
 
 def test_one_local_map_of_shape_h_w_3_is_one_request_row(mesh, models):
     save(mesh.data_dir, models[0])
-    one = maps([2], [5])
+    one = corner_maps([2], [5])
     reply = act(mesh, raw(one[0]), np.ones((1, 13), bool))
     assert reply.actions == act(mesh, raw(one), np.ones((1, 13), bool)).actions
 
@@ -229,7 +202,7 @@ def test_the_student_planner_answers_the_students_actions(mesh, models):
     places, m, jitter, safe = _cases(4, 6)
     states = [EpisodeState(episode=f"eval-0-{i}", step=0, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
                            done=False, success=False, path_length_m=0.0, collisions=0) for i, s in enumerate(safe)]
-    obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
+    obs = Observations(workspace=WS, states=states, local_map=raw(corner_maps(places, m, jitter)))
     planner = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix, temperature=0.0)
     assert planner.name == f"student:{NAME}" and planner.observe.local_map and not planner.observe.fpv
     assert planner.act(states, obs, list(range(len(states)))) == expected(models[0], places, m, safe)[0].tolist()
@@ -243,7 +216,7 @@ def test_at_a_temperature_the_action_is_drawn_from_the_safe_probabilities_by_the
     draws = np.random.default_rng(5).random(len(places))
     _, p = expected(models[0], places, m, safe)
     for t in (0.2, 1.0, 3.0):
-        reply = act(mesh, raw(maps(places, m, jitter)), safe, temperature=t, draws=draws)
+        reply = act(mesh, raw(corner_maps(places, m, jitter)), safe, temperature=t, draws=draws)
         assert reply.actions == drawn(p, safe, t, draws), t
 
 
@@ -251,15 +224,15 @@ def test_equal_draws_give_equal_actions_and_other_draws_other_actions(mesh, mode
     save(mesh.data_dir, models[0])
     places, m, safe = np.zeros(64, int), np.zeros(64, int), np.ones((64, 13), bool)
     draws = np.linspace(0, 0.999, 64)
-    a = act(mesh, raw(maps(places, m)), safe, temperature=5.0, draws=draws).actions
-    assert a == act(mesh, raw(maps(places, m)), safe, temperature=5.0, draws=draws).actions
+    a = act(mesh, raw(corner_maps(places, m)), safe, temperature=5.0, draws=draws).actions
+    assert a == act(mesh, raw(corner_maps(places, m)), safe, temperature=5.0, draws=draws).actions
     assert len(set(a)) > 1  # a warm student at one place spreads its actions over its draws
 
 
 def test_without_draws_the_student_draws_its_own_safe_actions_at_its_own_temperature(mesh, models):
     save(mesh.data_dir, models[0])
     places, m, jitter, safe = _cases(6, 200)
-    actions = act(mesh, raw(maps(places, m, jitter)), safe, temperature=None).actions
+    actions = act(mesh, raw(corner_maps(places, m, jitter)), safe, temperature=None).actions
     assert actions[0] == 0 and all(safe[i, a] for i, a in enumerate(actions) if safe[i].any())
 
 
@@ -272,7 +245,7 @@ def test_a_student_served_at_temperature_0_answers_the_argmax_when_a_request_nam
             if ("student", "greedy") in alive(mesh.session, mesh.prefix, timeout=0.1):
                 break
         places, m, jitter, safe = _cases(8)
-        req = StudentActRequest(local_maps=raw(maps(places, m, jitter)), safe=NDArray.of(safe),
+        req = StudentActRequest(local_maps=raw(corner_maps(places, m, jitter)), safe=NDArray.of(safe),
                                 draws=NDArray.of(np.full(len(places), 0.999)))
         reply = ask(mesh.session, keys.STUDENT_ACT, req, timeout=30.0, prefix=mesh.prefix, name="greedy", workspace=WS)
     assert reply.actions == expected(models[0], places, m, safe)[0].tolist()
@@ -288,7 +261,7 @@ def test_the_student_planner_hands_the_student_one_draw_per_episode_and_step(mes
     ids, steps = [f"eval.x.1-3-{i}" for i in range(8)], [i % 3 for i in range(8)]
     states = [EpisodeState(episode=e, step=t, pose=Pose(x=0.0, y=0.0, psi=0.0), safe=s.tolist(), collided=False,
                            done=False, success=False, path_length_m=0.0, collisions=0) for e, t, s in zip(ids, steps, safe)]
-    obs = Observations(workspace=WS, states=states, local_map=raw(maps(places, m, jitter)))
+    obs = Observations(workspace=WS, states=states, local_map=raw(corner_maps(places, m, jitter)))
     got = StudentPlanner(mesh.session, WS, student=NAME, prefix=mesh.prefix).act(states, obs, list(range(8)))
     _, p = expected(models[0], places, m, safe)
     assert got == drawn(p, safe, ACT_TEMPERATURE, episode_draws(ids, steps, salt=STUDENT_SALT))
@@ -298,7 +271,7 @@ def test_the_student_planner_hands_the_student_one_draw_per_episode_and_step(mes
 
 def test_no_model_is_not_ready_naming_lmdpgn_train_student(mesh):
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+        act(mesh, raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     assert info.value.code == ErrorCode.not_ready
     assert f"lmdpgn train student --workspace {WS}" in info.value.error.message
 
@@ -308,7 +281,7 @@ def test_a_corrupt_model_is_not_ready(mesh):
     path.parent.mkdir(parents=True)
     path.write_bytes(b"not a student")
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+        act(mesh, raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     assert info.value.code == ErrorCode.not_ready
 
 
@@ -317,14 +290,14 @@ def test_a_model_replaced_while_the_service_runs_is_served(mesh, models):
     m = np.zeros(PLACES, int)
     safe = np.ones((PLACES, 13), bool)
     save(mesh.data_dir, models[0])
-    assert act(mesh, raw(maps(places, m)), safe).actions == expected(models[0], places, m, safe)[0].tolist()
+    assert act(mesh, raw(corner_maps(places, m)), safe).actions == expected(models[0], places, m, safe)[0].tolist()
     path = student_path(mesh.data_dir, WS, NAME)
     before = path.stat()
     save(mesh.data_dir, models[1])
     os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))  # even within one file-time tick
     want = expected(models[1], places, m, safe)[0].tolist()
     assert want != expected(models[0], places, m, safe)[0].tolist()
-    assert act(mesh, raw(maps(places, m)), safe).actions == want
+    assert act(mesh, raw(corner_maps(places, m)), safe).actions == want
 
 
 def test_the_student_lists_its_workspace_in_its_health_once_it_has_a_model(mesh, models):
@@ -332,9 +305,9 @@ def test_the_student_lists_its_workspace_in_its_health_once_it_has_a_model(mesh,
                          service="student", instance=NAME)
     assert health().workspaces == []
     save(mesh.data_dir, models[0])
-    act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    act(mesh, raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     save(mesh.data_dir, models[1])
-    act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+    act(mesh, raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     assert health().workspaces == [WS]
 
 
@@ -353,23 +326,23 @@ BAD_SAFE = {
 def test_a_bad_safe_mask_is_bad_request_on_safe_and_the_next_request_is_answered(mesh, models, case):
     save(mesh.data_dir, models[0])
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0, 1], [0, 0])), BAD_SAFE[case]())
+        act(mesh, raw(corner_maps([0, 1], [0, 0])), BAD_SAFE[case]())
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "safe"), info.value.error.message
-    assert len(act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool)).actions) == 2
+    assert len(act(mesh, raw(corner_maps([0, 1], [0, 0])), np.ones((2, 13), bool)).actions) == 2
 
 
 @pytest.mark.parametrize("n_maps,n_safe", [(3, 2), (2, 3)])
 def test_as_many_safe_masks_as_local_maps_or_bad_request_on_local_maps(mesh, models, n_maps, n_safe):
     save(mesh.data_dir, models[0])
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps(np.zeros(n_maps, int), np.zeros(n_maps, int))), np.ones((n_safe, 13), bool))
+        act(mesh, raw(corner_maps(np.zeros(n_maps, int), np.zeros(n_maps, int))), np.ones((n_safe, 13), bool))
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "local_maps")
 
 
 def test_one_map_with_as_many_safe_masks_as_its_height_is_bad_request_on_local_maps(mesh, models):
     save(mesh.data_dir, models[0])
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0], [0])[0]), np.ones((SIZE, 13), bool))
+        act(mesh, raw(corner_maps([0], [0])[0]), np.ones((MAP_SIDE, 13), bool))
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "local_maps")
 
 
@@ -387,15 +360,15 @@ BAD_DRAWS = {
 def test_bad_draws_are_bad_request_on_draws_and_the_next_request_is_answered(mesh, models, case):
     save(mesh.data_dir, models[0])
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=BAD_DRAWS[case](2))
+        act(mesh, raw(corner_maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=BAD_DRAWS[case](2))
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "draws"), info.value.error.message
-    assert len(act(mesh, raw(maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=[0.1, 0.9]).actions) == 2
+    assert len(act(mesh, raw(corner_maps([0, 1], [0, 0])), np.ones((2, 13), bool), temperature=0.5, draws=[0.1, 0.9]).actions) == 2
 
 
 @pytest.mark.parametrize("t", [-0.1, 100.5, float("inf")])
 def test_a_temperature_out_of_range_is_bad_request_on_temperature(mesh, models, t):
     save(mesh.data_dir, models[0])
-    req = StudentActRequest.model_construct(local_maps=raw(maps([0], [0])), safe=NDArray.of(np.ones((1, 13), bool)),
+    req = StudentActRequest.model_construct(local_maps=raw(corner_maps([0], [0])), safe=NDArray.of(np.ones((1, 13), bool)),
                                             temperature=t, draws=None)  # unchecked here: the service must refuse it
     with pytest.raises(RemoteError) as info:
         ask(mesh.session, keys.STUDENT_ACT, req, timeout=30.0, prefix=mesh.prefix, name=NAME, workspace=WS)
@@ -413,5 +386,5 @@ def test_without_an_embedding_service_the_student_is_not_ready_naming_it(mesh, m
     save(mesh.data_dir, models[0])
     mesh.emb.close()
     with pytest.raises(RemoteError) as info:
-        act(mesh, raw(maps([0], [0])), np.ones((1, 13), bool))
+        act(mesh, raw(corner_maps([0], [0])), np.ones((1, 13), bool))
     assert info.value.code == ErrorCode.not_ready and "lmdpgn serve embedding" in info.value.error.message

@@ -3,11 +3,18 @@
 ``from_ascii`` reads a picture with north up (the first line is the highest y):
 ``#`` occupied, ``?`` unknown, ``.`` free, ``G`` free with the goal at its centre.
 Each character is ``scale`` x ``scale`` grid cells of 0.1 m.
+
+``write_workspace`` writes a workspace file and its ROS map to a folder, as a person gives one;
+``rewrite_yaml`` edits such a file.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
+import yaml
 
 from services.core.grid import FREE, OCCUPIED, UNKNOWN, Workspace, cell_to_world
 
@@ -72,3 +79,27 @@ def rooms_world(name: str = "rooms") -> Workspace:
     occ[70:79, 90:99] = OCCUPIED   # wardrobe in the goal room corner
     occ[30:33, 5:8] = UNKNOWN      # an unmapped patch
     return make_workspace(occ, (8.55, 6.05), name)
+
+
+def write_workspace(folder: Path, resolution="0.05", start_distance="[0.5, 1.5]", goal="[1.5, 1.5]",
+                    image: bytes | None = None) -> Path:
+    """A 3 m x 3 m walled room as a ROS map (PGM, 0.05 m) and its workspace file; returns the latter."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if image is None:
+        px = np.full((60, 60), 254, np.uint8)
+        px[:2, :], px[-2:, :], px[:, :2], px[:, -2:] = 0, 0, 0, 0
+        _, buf = cv2.imencode(".pgm", px)
+        image = buf.tobytes()
+    (folder / "room.pgm").write_bytes(image)
+    (folder / "map.yaml").write_text(f"image: room.pgm\nresolution: {resolution}\norigin: [0.0, 0.0, 0.0]\n"
+                                     "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    path = folder / "room.yaml"
+    path.write_text(f"map: map.yaml\ngoal: {goal}\nstart_distance: {start_distance}\n")
+    return path
+
+
+def rewrite_yaml(path: Path, change) -> None:
+    """Rewrite a YAML file through ``change(doc)`` (a dict it may edit in place)."""
+    doc = yaml.safe_load(path.read_text())
+    change(doc)
+    path.write_text(yaml.safe_dump(doc))

@@ -9,7 +9,7 @@ import pytest
 
 from services.mesh.config import DEFAULT_ENDPOINT, MeshConfig, zenoh_config
 
-DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
+DEPLOY = Path(__file__).resolve().parents[3] / "deploy" / "zenoh"
 
 
 def _get(conf, key):

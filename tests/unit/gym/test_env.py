@@ -1,6 +1,6 @@
 """The Gymnasium environments (services/gym) in process: Gymnasium's own checker, the same
 episodes as the simulator hands ``lmdpgn eval``, the reward as geodesic progress, termination
-and truncation, the vector form, the Stable-Baselines3 adapter, and a tiny PPO that trains."""
+and truncation, the vector form and the Stable-Baselines3 adapter (services/gym/sb3.py)."""
 
 from __future__ import annotations
 
@@ -190,22 +190,6 @@ def test_the_sb3_adapter_marks_time_limits_and_keeps_the_terminal_observation():
         assert info["TimeLimit.truncated"] != info["is_success"]
         assert set(info["terminal_observation"]) == {"local_map", "safe"}
     vec.close()
-
-
-def test_a_tiny_ppo_trains_saves_its_curve_and_acts_only_among_safe_actions(tmp_path):
-    from services.ppo.policy import PpoPolicy
-    from services.ppo.train import Config, train
-
-    config = Config(workspace=WS, observation="local_map", steps=256, n_envs=4, n_steps=64, batch_size=64, n_epochs=1,
-                    name="tiny", data_dir=str(tmp_path))
-    r = train(config)
-    assert r["env_steps"] == 256 and (tmp_path / "models" / WS / "ppo-tiny.zip").is_file()
-    assert (tmp_path / "runs").glob("*/curve.png") and list((tmp_path / "runs").glob("*/curve.csv"))
-    policy = PpoPolicy(tmp_path, WS, "tiny")
-    env = PointNavVectorEnv(16, WS, "local_map")
-    obs, _ = env.reset(seed=1)
-    actions = policy.act(None, obs["local_map"], obs["safe"].astype(bool))
-    assert obs["safe"][np.arange(16), actions].all()
 
 
 def test_block_size_is_what_one_simulator_reset_starts():

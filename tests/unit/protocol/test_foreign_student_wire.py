@@ -22,7 +22,7 @@ from protocol.examples import examples, refused
 from protocol.mesh import HealthReply
 from protocol.student import StudentActReply
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT / "examples" / "foreign_student"))
 from wire import Wire, WireError, array, nd  # noqa: E402
 

@@ -1,21 +1,14 @@
 """A person's mistakes at the command line: one sentence on stderr, exit code 2, never a traceback.
 
-Most cases call ``services.cli.main`` in this process (what ``lmdpgn`` runs); the ones that must
-be whole processes (a router, a service's process name) run it as a subprocess. Mesh cases use a
-real router and simulator on a free loopback port.
+Each case calls ``services.cli.main`` in this process (what ``lmdpgn`` runs) and starts no router;
+the cases that need a real router, simulator or a whole process are in
+tests/mesh/test_cli_mistakes_mesh.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import signal
 import socket
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
 
@@ -23,64 +16,16 @@ from services import cli
 from services.cli import mesh as cli_mesh
 from services.core.configs import parse_config
 from services.mesh import processes
-from services.mesh.config import MeshConfig, MeshUnreachable, open_session
-from services.mesh.runtime import Service
-from services.sim.service import Simulator, host, serve_simulator
-from services.sim.workspaces import load_workspace
+from services.mesh.config import MeshConfig, MeshUnreachable
 from services.teacher import train as teacher_train
+from tests.cli_run import mesh_args, run, said
 from tests.conftest import free_port
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture
-def apartment(router, mesh_cfg):
-    """A simulator serving 'apartment' on the test's mesh, in this process."""
-    with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
-        serve_simulator(svc, Simulator({"apartment": host(load_workspace("apartment"), cache_dir=None)}))
-        yield
-
-
-def said(capsys) -> str:
-    """The one line on stderr (asserting there is exactly one and no traceback)."""
-    out, err = capsys.readouterr()
-    assert "Traceback" not in err and "Traceback" not in out
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    return lines[0]
-
-
-def run(argv: list[str], capsys) -> tuple[int, str]:
-    code = cli.main(argv)
-    return code, said(capsys)
-
-
-def mesh_args(cfg: MeshConfig) -> list[str]:
-    return ["--connect", cfg.connect[0], "--prefix", cfg.prefix]
-
-
-def lmdpgn(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("LMDPGN_")}
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=timeout, check=False)
 
 
 def test_a_misspelt_workspace_in_sim_show_names_the_known_ones_and_the_closest(tmp_path, capsys):
     code, line = run(["sim", "show", "--workspace", "hose", "--out", str(tmp_path / "x.png")], capsys)
     assert code == 2
     assert "unknown workspace 'hose' (did you mean 'house'?)" in line and "apartment, office, house" in line
-
-
-def test_eval_on_a_workspace_nobody_serves_names_the_served_ones_and_lmdpgn_up(apartment, mesh_cfg, capsys):
-    code, line = run(["eval", "--planner", "random", "--workspace", "ofice", *mesh_args(mesh_cfg)], capsys)
-    assert code == 2
-    assert "no simulator serves workspace 'ofice' (served now: apartment)" in line
-    assert "did you mean 'office'?" in line and "lmdpgn up --workspace" in line
-
-
-def test_eval_on_a_known_workspace_nobody_serves_says_how_to_host_it(apartment, mesh_cfg, capsys):
-    code, line = run(["eval", "--planner", "random", "--workspace", "intel_lab", *mesh_args(mesh_cfg)], capsys)
-    assert code == 2 and "host it with `lmdpgn up --workspace intel_lab`" in line
 
 
 @pytest.mark.parametrize("episodes", ["0", "100000", "many"])
@@ -160,17 +105,6 @@ def test_an_unreachable_router_is_one_sentence_without_rust_source_paths(capsys)
     assert ".rs" not in line and ".cargo" not in line
 
 
-def test_a_router_on_a_port_in_use_says_so_at_once():
-    with socket.socket() as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen()
-        port = taken.getsockname()[1]
-        done = lmdpgn("router", "--listen", f"tcp/127.0.0.1:{port}", "--prefix", "busy")
-    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
-    assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
-    assert f"tcp/127.0.0.1:{port}: another program listens there already" in lines[0]
-
-
 def test_up_on_a_port_another_program_holds_says_so_in_one_sentence(tmp_path):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -182,37 +116,6 @@ def test_up_on_a_port_another_program_holds_says_so_in_one_sentence(tmp_path):
     assert not list(tmp_path.glob("*.pid"))  # nothing was started
 
 
-def test_status_exits_1_naming_a_service_up_started_that_is_gone(router, mesh_cfg, tmp_path, capsys):
-    gone = subprocess.Popen(["true"])
-    gone.wait()
-    frozen = subprocess.Popen(["sleep", "30"])
-    try:
-        (tmp_path / "oracle.pid").write_text(f"{gone.pid}\n")
-        (tmp_path / "teacher.pid").write_text(f"{frozen.pid}\n")
-        code = cli.main(["status", "--run-dir", str(tmp_path), *mesh_args(mesh_cfg)])
-        out, err = capsys.readouterr()
-    finally:
-        frozen.kill()
-        frozen.wait()
-    assert code == 1 and "Traceback" not in err
-    assert "oracle     -" in out and f"MISSING: pid {gone.pid} exited" in out
-    assert f"MISSING: pid {frozen.pid} runs but is not on the mesh" in out
-    assert "not every service is up: oracle, teacher" in err
-
-
-def test_up_on_a_running_mesh_starts_a_simulator_for_a_workspace_it_does_not_host(tmp_path):
-    port = free_port()
-    cfg = MeshConfig(connect=[f"tcp/127.0.0.1:{port}"], prefix=f"up{port}")
-    plan = [("sim", "sim", ["serve", "sim", "--workspace", "tb3_world"])]
-    try:
-        assert processes.up(cfg, ["tb3_world"], timeout=60.0, run_dir=tmp_path, services=plan) == ["router", "sim"]
-        started = processes.up(cfg, ["tb3_world", "apartment"], timeout=60.0, run_dir=tmp_path, services=plan)
-        assert started == ["sim-apartment"]
-        assert processes.up(cfg, ["tb3_world", "apartment"], timeout=60.0, run_dir=tmp_path, services=plan) == []
-    finally:
-        processes.down(run_dir=tmp_path)
-
-
 def test_up_with_a_misspelt_workspace_says_so_before_starting_anything(capsys):
     code, line = run(["up", "--workspace", "intel_lb", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
     assert code == 2 and "unknown workspace 'intel_lb' (did you mean 'intel_lab'?)" in line
@@ -222,26 +125,6 @@ def test_serve_with_an_unknown_workspace_is_one_sentence_and_exit_code_2(monkeyp
     monkeypatch.setattr(cli_mesh, "name_process", lambda service: None)  # this is pytest's process: keep its name
     code, line = run(["serve", "sim", "--workspace", "hose", "--connect", f"tcp/127.0.0.1:{free_port()}"], capsys)
     assert code == 2 and line.startswith("lmdpgn: unknown workspace 'hose'")
-
-
-@pytest.mark.skipif(shutil.which("pgrep") is None, reason="no pgrep here")
-def test_a_service_process_is_found_by_pgrep_under_its_name(router, mesh_cfg):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("LMDPGN_")}
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "oracle", *mesh_args(mesh_cfg)], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 30.0
-        while True:
-            found = subprocess.run(["pgrep", "-x", "lmdpgn-oracle"], capture_output=True, text=True, check=False).stdout.split()
-            if str(proc.pid) in found:
-                break
-            assert proc.poll() is None and time.monotonic() < deadline, "pgrep -x lmdpgn-oracle never found the service"
-            time.sleep(0.1)
-        cmdline = Path(f"/proc/{proc.pid}/cmdline").read_text().replace("\0", " ")
-        assert cmdline.startswith("lmdpgn-oracle serve oracle")
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
 
 
 def _parser(*path: str) -> argparse.ArgumentParser:
@@ -288,7 +171,3 @@ def test_distill_refuses_a_behaviour_that_is_not_teacher_or_student_name_in_one_
     assert code == 2 and "--behaviour" in line
 
 
-def test_distill_under_a_student_nobody_serves_says_how_to_start_it(apartment, mesh_cfg, tmp_path, capsys):
-    code, line = run(["distill", "--workspace", "apartment", "--behaviour", "student:nobody", "--data-dir", str(tmp_path),
-                      *mesh_args(mesh_cfg)], capsys)
-    assert code == 2 and "lmdpgn serve student --name nobody" in line

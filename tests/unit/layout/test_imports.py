@@ -6,7 +6,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 PACKAGES = ("protocol", "services")
 SERVICES = ("sim", "oracle", "embedding", "teacher", "distill", "student", "evaluate")
 """the mesh services: none imports another (what several need lives in services/core or protocol)"""

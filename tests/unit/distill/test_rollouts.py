@@ -1,20 +1,15 @@
-"""The transfer module's pure parts (services/distill): the change of action frame, merging, the
-sample store, and the rollouts (``rollouts.collect``) over an in-process toy world.
-
-Frames: robot action k >= 1 points at robot-frame angle (k-1)*30 degrees (counter-clockwise), i.e.
-at world heading ``psi + (k-1)*30``; the canonical frame of a local map lies at ``phi`` from the
-robot's heading (``embed/{ws}/lmd``), so canonical action j points at world heading
-``psi + phi + (j-1)*30``, and ``psi + phi`` is the same at one place whatever the heading.
+"""The rollouts of the transfer module (``rollouts.collect``, services/distill/rollouts.py) over an
+in-process toy world, with the real ``on_lost`` policy of services/distill/collect.py.
 
 The toy world (``ToyWorld``) is a simulator, a teacher and an embedding service in one object, the
 three things a ``KdEnv`` stands for. Its episode ids are the simulator's (``kd-{seed}-{k}``), its
 episodes end after a length fixed by the id, and it can be made to lose its episodes in the middle
-of a round, as a restarted simulator does.
+of a round, as a restarted simulator does. Targets go into the canonical frame as
+tests/unit/distill/test_frames.py pins.
 """
 
 from __future__ import annotations
 
-import os
 import threading
 from collections import Counter
 
@@ -22,311 +17,17 @@ import numpy as np
 import pytest
 
 from protocol.common import ErrorCode, ErrorReply
-from services.core import motion
 from services.core.seeds import training_reset_seed
 from services.distill import collect as mesh_collect
 from services.distill import rollouts
-from services.distill.frames import to_canonical, to_robot
-from services.distill.merge import DEFAULT_THRESHOLD, merge
+from services.distill.frames import to_canonical
 from services.distill.rollouts import Batch, Config
 from services.distill.store import KdStore, StoreError, store_path
-from services.embedding.invariance import circular_diff, circular_median
-from services.embedding.lmd import find_phi
 from services.mesh import retry
 from services.mesh.runtime import NoReply, RemoteError
-from services.sim.localmap import render_local_map
-from services.sim.workspaces import load_workspace
 
 WS = "apartment"
 
-
-# -- frames ----------------------------------------------------------------------------------------
-
-def _robot_rows(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    targets = rng.random((n, 13)).astype(np.float32)
-    safe = rng.random((n, 13)) < 0.5
-    # any phi: negative, past 360, on the halves (x*30 + 15) and just beside them
-    phi = np.concatenate([rng.uniform(-720.0, 720.0, n - 8), [15.0, -15.0, 14.999, 15.001, 345.0, 360.0, -375.0, 0.0]])
-    return targets, safe, phi
-
-
-def test_egocentric_to_canonical_to_egocentric_is_the_identity_for_targets():
-    targets, safe, phi = _robot_rows(64, 0)
-    t_can, _, _ = to_canonical(targets, safe, phi)
-    np.testing.assert_array_equal(to_robot(t_can, phi), targets)
-
-
-def test_egocentric_to_canonical_to_egocentric_is_the_identity_for_safe_masks():
-    targets, safe, phi = _robot_rows(64, 1)
-    _, s_can, _ = to_canonical(targets, safe, phi)
-    back = to_robot(s_can, phi)
-    assert back.dtype == bool
-    np.testing.assert_array_equal(back, safe)
-
-
-def test_to_canonical_keeps_theta_o_and_reports_the_shift_phi_implies():
-    targets, safe, phi = _robot_rows(64, 2)
-    t_can, s_can, shift = to_canonical(targets, safe, phi)
-    np.testing.assert_array_equal(t_can[:, 0], targets[:, 0])
-    np.testing.assert_array_equal(s_can[:, 0], safe[:, 0])
-    np.testing.assert_array_equal(shift, np.mod(np.floor(phi / 30.0 + 0.5), 12).astype(np.int64))
-
-
-PLACES = 48
-KAPPA = 3.0
-THETA_O_WEIGHT = 0.25
-
-
-def _places(ws, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, 2) world x, y metres where the robot fits."""
-    x0, y0, x1, y1 = ws.free_bbox()
-    c = np.c_[rng.uniform(x0, x1, 40 * n), rng.uniform(y0, y1, 40 * n)]
-    c = c[motion.disk_fits(ws, c[:, 0], c[:, 1])]
-    assert len(c) >= n
-    return c[:n]
-
-
-def _phis(ws, places: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """phi (P, M) of the local maps rendered at each place, headings psi (P, M) degrees."""
-    p, m = psi.shape
-    poses = np.c_[np.repeat(places, m, axis=0), psi.reshape(-1)]
-    return find_phi(render_local_map(ws, poses)).reshape(p, m)
-
-
-def test_a_robot_turned_in_place_by_m_times_30_degrees_gets_the_same_canonical_target():
-    """Pins the sign convention end to end: real local maps, real phi (no classifier), the project's
-    frames. At each place a target is defined in the world (a weight peaked at a world direction,
-    a world-frame safe mask); turned by m*30 degrees the robot sees it shifted by m actions; carried
-    into the canonical frame with each map's phi it must be one and the same canonical target.
-
-    The headings are aligned so that psi + phi falls mid-way between two rounding boundaries of phi
-    (a first pass measures psi + phi); what is left is the rare map whose phi jumps to another
-    minimum of the entropy profile.
-    """
-    ws = load_workspace(WS)
-    rng = np.random.default_rng(11)
-    places = _places(ws, PLACES, rng)
-    steps = np.arange(12)
-    first = (rng.uniform(0.0, 360.0, PLACES)[:, None] + 30.0 * steps) % 360.0
-    axis = circular_median((first + _phis(ws, places, first)) % 360.0)  # world direction of the canonical axis
-    psi0 = (axis + rng.uniform(-3.0, 3.0, PLACES)) % 360.0
-    psi = (psi0[:, None] + 30.0 * steps) % 360.0  # (P, 12): heading m is psi0 + m*30
-    phi = _phis(ws, places, psi)
-
-    # World frame: direction i is psi0 + i*30. A weight peaked at a world direction gamma, and a
-    # world-frame safe mask (free but for the directions near beta); theta_o has a fixed weight.
-    gamma = rng.uniform(0.0, 360.0, PLACES)
-    beta = rng.uniform(0.0, 360.0, PLACES)
-    world_dir = psi0[:, None] + 30.0 * steps
-    w = np.exp(KAPPA * np.cos(np.radians(world_dir - gamma[:, None])))
-    w_free = np.cos(np.radians(world_dir - beta[:, None])) < 0.6
-    total = THETA_O_WEIGHT + w.sum(axis=1, keepdims=True)
-    world_t = np.concatenate([np.full((PLACES, 1), THETA_O_WEIGHT), w], axis=1) / total
-    world_s = np.concatenate([np.ones((PLACES, 1), bool), w_free], axis=1)
-
-    # Robot frame at heading m: action k >= 1 points at world direction (m + k - 1) mod 12.
-    idx = np.concatenate([np.zeros((12, 1), int), 1 + (steps[:, None] + steps[None, :]) % 12], axis=1)  # (m, k)
-    robot_t = world_t[:, idx]  # (P, 12 headings, 13)
-    robot_s = world_s[:, idx]
-    t_can, s_can, _ = to_canonical(robot_t.reshape(-1, 13), robot_s.reshape(-1, 13), phi.reshape(-1))
-    t_can, s_can = t_can.reshape(PLACES, 12, 13), s_can.reshape(PLACES, 12, 13)
-
-    agree = np.array([(t_can[p] == t_can[p, :1]).all() and (s_can[p] == s_can[p, :1]).all() for p in range(PLACES)])
-    assert agree.mean() >= 0.95, f"canonical targets differ across headings at places {np.flatnonzero(~agree)}"
-
-    # Exactly, wherever psi + phi is within 10 degrees of its circular median: canonical action
-    # j >= 1 points at world direction median + (j-1)*30, i.e. world direction (r + j - 1) mod 12
-    # with r = round((median - psi0) / 30) (mid-bin by the alignment above).
-    a = (psi + phi) % 360.0
-    med = circular_median(a)
-    off = circular_diff(med, psi0)
-    r = np.rint(off / 30.0).astype(int)
-    mid_bin = np.abs(off - 30.0 * r) <= 4.0
-    assert mid_bin.mean() >= 0.9
-    close = np.abs(circular_diff(a, med[:, None])) <= 10.0
-    checked = 0
-    for p in np.flatnonzero(mid_bin):
-        src = np.concatenate([[0], 1 + (r[p] + steps) % 12])
-        for m in np.flatnonzero(close[p]):
-            np.testing.assert_array_equal(t_can[p, m], world_t[p, src].astype(np.float32), err_msg=f"place {p} heading {m}")
-            np.testing.assert_array_equal(s_can[p, m], world_s[p, src], err_msg=f"place {p} heading {m}")
-            checked += 1
-    assert checked >= 0.9 * PLACES * 12
-
-
-# -- merge -----------------------------------------------------------------------------------------
-
-def _unit(v):
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v)
-
-
-def _rows(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    t = rng.random((n, 13)).astype(np.float32)
-    return t / t.sum(axis=1, keepdims=True), rng.random((n, 13)) < 0.5
-
-
-def test_identical_descriptors_merge_into_one_sample_averaging_targets_and_counting_members():
-    d = np.abs(np.random.default_rng(0).normal(size=50)).astype(np.float32)
-    target, safe = _rows(3, 1)
-    m = merge(np.stack([d, d, d]), target, safe)
-    assert len(m.merged) == 1 and m.merged.tolist() == [3]
-    np.testing.assert_allclose(m.target[0], target.astype(np.float64).mean(axis=0), rtol=1e-6)
-    np.testing.assert_array_equal(m.lmd[0], d)
-    assert m.members.tolist() == [0, 0, 0]
-
-
-def test_descriptors_below_the_cosine_threshold_stay_apart_and_those_at_or_above_it_merge():
-    rng = np.random.default_rng(2)
-    u = _unit(np.abs(rng.normal(size=50)))
-    w = rng.normal(size=50)
-    w = _unit(w - (w @ u) * u)  # orthogonal to u
-
-    def at(cos: float) -> np.ndarray:
-        return (cos * u + np.sqrt(1.0 - cos * cos) * w).astype(np.float32)
-
-    target, safe = _rows(2, 3)
-    below = DEFAULT_THRESHOLD - 0.01
-    above = min(1.0, DEFAULT_THRESHOLD + 0.005)
-    assert merge(np.stack([u.astype(np.float32), at(below)]), target, safe).merged.tolist() == [1, 1]
-    assert merge(np.stack([u.astype(np.float32), at(above)]), target, safe).merged.tolist() == [2]
-    # the threshold is a parameter: the same pair apart at a stricter one
-    assert merge(np.stack([u.astype(np.float32), at(above)]), target, safe, threshold=0.9999).merged.tolist() == [1, 1]
-
-
-def _clustered(n: int, seed: int, places: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Descriptors of ``places`` places (one-hot-like RRE over 5 cells), each seen with a little noise."""
-    rng = np.random.default_rng(seed)
-    base = np.zeros((places, 50), np.float32)
-    for p in range(places):
-        base[p, rng.choice(50, 5, replace=False)] = 1.0 / np.arange(1, 6)
-    which = rng.integers(0, places, n)
-    lmd = base[which] + rng.normal(0, 0.01, (n, 50)).astype(np.float32) * (rng.random((n, 1)) < 0.5)
-    target, safe = _rows(n, seed + 1)
-    return lmd.astype(np.float32), target, safe
-
-
-def test_merging_is_deterministic_for_the_same_samples_in_the_same_order():
-    lmd, target, safe = _clustered(300, 4)
-    a, b = merge(lmd, target, safe), merge(lmd.copy(), target.copy(), safe.copy())
-    for name, x, y in zip(a._fields, a, b):
-        np.testing.assert_array_equal(x, y, err_msg=name)
-
-
-def test_a_merged_sample_keeps_its_first_members_descriptor():
-    lmd, target, safe = _clustered(300, 5)
-    m = merge(lmd, target, safe)
-    first = [int(np.flatnonzero(m.members == g)[0]) for g in range(len(m.merged))]
-    assert first == sorted(first)  # merged samples come in the order their first member came
-    np.testing.assert_array_equal(m.lmd, lmd[first])
-
-
-def test_the_merged_safe_mask_is_the_union_of_its_members_masks():
-    lmd, target, safe = _clustered(300, 6)
-    m = merge(lmd, target, safe)
-    assert len(m.merged) < 300  # something merged
-    for g in range(len(m.merged)):
-        np.testing.assert_array_equal(m.safe[g], safe[m.members == g].any(axis=0), err_msg=f"merged sample {g}")
-
-
-def test_the_merged_target_is_the_mean_of_its_members_targets():
-    lmd, target, safe = _clustered(300, 7)
-    m = merge(lmd, target, safe)
-    for g in range(len(m.merged)):
-        np.testing.assert_allclose(m.target[g], target[m.members == g].astype(np.float64).mean(axis=0), rtol=1e-5, atol=1e-7)
-
-
-def test_the_merged_counts_sum_to_the_raw_count():
-    lmd, target, safe = _clustered(300, 8)
-    m = merge(lmd, target, safe)
-    assert int(m.merged.sum()) == 300
-    np.testing.assert_array_equal(m.merged, np.bincount(m.members, minlength=len(m.merged)))
-
-
-def test_merging_nothing_gives_nothing():
-    m = merge(np.zeros((0, 50), np.float32), np.zeros((0, 13), np.float32), np.zeros((0, 13), bool))
-    assert len(m.merged) == 0 and m.lmd.shape == (0, 50) and m.target.shape == (0, 13)
-
-
-# -- store -----------------------------------------------------------------------------------------
-
-def _filled_store(n: int = 5, seed: int = 0) -> KdStore:
-    rng = np.random.default_rng(seed)
-    st = KdStore(workspace=WS, meta={"rounds": 2, "teacher_queries": 17, "config": {"seed": seed}})
-    for i in range(n):
-        st.add(f"kd-{seed}-{i // 2}", i % 2, rng.random(50), float(rng.uniform(0, 360)), rng.random(13), rng.random(13) < 0.5)
-    return st
-
-
-def test_a_store_saved_and_loaded_holds_the_same_samples_ids_and_meta(tmp_path):
-    st = _filled_store()
-    path = store_path(tmp_path, WS)
-    st.save(path)
-    back = KdStore.load(path, WS)
-    assert back.ids() == st.ids() and back.meta == st.meta
-    for k, v in st.arrays().items():
-        np.testing.assert_array_equal(back.arrays()[k], v, err_msg=k)
-        assert back.arrays()[k].dtype == v.dtype, k
-
-
-def test_open_gives_an_empty_store_where_there_is_none(tmp_path):
-    st = KdStore.open(tmp_path, WS)
-    assert len(st) == 0 and st.workspace == WS and st.meta == {}
-
-
-def test_a_sample_whose_id_is_there_is_not_added_twice(tmp_path):
-    st = _filled_store()
-    n = len(st)
-    assert st.add("kd-0-0", 1, np.zeros(50), 0.0, np.zeros(13), np.zeros(13, bool)) is False
-    assert len(st) == n and Counter(st.ids())["kd-0-0/1"] == 1
-    st.save(store_path(tmp_path, WS))
-    back = KdStore.load(store_path(tmp_path, WS), WS)
-    assert back.add("kd-0-0", 1, np.zeros(50), 0.0, np.zeros(13), np.zeros(13, bool)) is False
-    assert back.add("kd-0-9", 0, np.zeros(50), 0.0, np.zeros(13), np.zeros(13, bool)) is True
-
-
-def test_a_corrupt_store_file_raises_store_error(tmp_path):
-    path = store_path(tmp_path, WS)
-    path.parent.mkdir(parents=True)
-    path.write_bytes(b"PK\x03\x04 not really a zip")
-    with pytest.raises(StoreError):
-        KdStore.load(path, WS)
-
-
-def test_a_store_of_another_workspace_raises_store_error(tmp_path):
-    path = store_path(tmp_path, "office")
-    _filled_store().save(path)
-    with pytest.raises(StoreError):
-        KdStore.load(path, "office")
-
-
-def test_saving_a_store_leaves_no_temp_file(tmp_path):
-    path = store_path(tmp_path, WS)
-    _filled_store(3).save(path)
-    _filled_store(7).save(path)
-    assert os.listdir(path.parent) == [path.name]
-    assert len(KdStore.load(path, WS)) == 7
-
-
-def test_a_save_that_fails_keeps_the_old_file_and_leaves_no_temp_file(tmp_path, monkeypatch):
-    path = store_path(tmp_path, WS)
-    _filled_store(3).save(path)
-    before = path.read_bytes()
-
-    def half_written(f, **_arrays):
-        f.write(b"PK\x03\x04 half")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(np, "savez", half_written)
-    with pytest.raises(OSError):
-        _filled_store(7).save(path)
-    assert path.read_bytes() == before
-    assert os.listdir(path.parent) == [path.name]
-
-
-# -- rollouts over a toy world ---------------------------------------------------------------------
 
 def _not_found(ep: str) -> RemoteError:
     return RemoteError("toy/sim/apartment/step", ErrorReply(code=ErrorCode.not_found, message=f"no episode {ep}"))

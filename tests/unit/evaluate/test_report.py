@@ -23,7 +23,7 @@ from services.evaluate.report import (
     write_report,
 )
 
-PAPER_TEX = Path(__file__).resolve().parents[2].parent / "shared" / "paper" / "lmd-pgn.tex"
+PAPER_TEX = Path(__file__).resolve().parents[3].parent / "shared" / "paper" / "lmd-pgn.tex"
 """shared/ lies beside the checkout, here and in CI"""
 NOW = dt.datetime(2026, 12, 12, 11, 22, 45)
 
