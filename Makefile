@@ -26,6 +26,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/lmdpgn schema --check
 	$(BIN)/python -m pytest -q tests
 	bash tests/conformance/run.sh

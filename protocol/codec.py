@@ -71,12 +71,14 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
             max_map_len=10_000,
         )
     except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as exc:
-        raise DecodeError(ErrorCode.bad_request, f"payload is not valid msgpack ({type(exc).__name__}: {exc}); expected a {model.__name__} map") from None
+        raise DecodeError(ErrorCode.bad_request,
+                          f"payload is not valid msgpack ({type(exc).__name__}: {exc}); expected a {model.__name__} map") from None
     if not isinstance(raw, dict):
         raise DecodeError(ErrorCode.bad_request, f"payload decodes to a msgpack {type(raw).__name__}, expected a map ({model.__name__})")
     if issubclass(model, Message):
         if "schema_version" not in raw:
-            raise DecodeError(ErrorCode.bad_request, f"{model.__name__} needs 'schema_version' (this service speaks {SCHEMA_VERSION})", "schema_version")
+            raise DecodeError(ErrorCode.bad_request, f"{model.__name__} needs 'schema_version' (this service speaks {SCHEMA_VERSION})",
+                              "schema_version")
         if type(raw["schema_version"]) is not int:  # not even True or 1.0: strict, as every integer field
             got = raw["schema_version"]
             raise DecodeError(ErrorCode.bad_request, f"{model.__name__}.schema_version: should be an integer, got "
@@ -99,7 +101,8 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
             text = "field required"
         elif kind == "extra_forbidden":
             text = "unknown field"
-        raise DecodeError(ErrorCode.bad_request, f"{model.__name__}.{where}: {text}{more}" if where else f"{model.__name__}: {text}{more}", where) from None
+        raise DecodeError(ErrorCode.bad_request,
+                          f"{model.__name__}.{where}: {text}{more}" if where else f"{model.__name__}: {text}{more}", where) from None
 
 
 def decode_error(payload: bytes) -> ErrorReply:

@@ -30,7 +30,9 @@ class LmdEmbedRequest(Message):
 
 class LmdEmbedReply(Message):
     phi_deg: list[float] = Field(description="rotation, degrees counter-clockwise, that takes each map into its canonical frame")
-    rre: NDArray = Field(description="float32 (N, C), L1-normalised reciprocal-rank embedding over the LMD classes: C = cells x frame bins of the artefact (class = cell * bins + bin of the canonical axis's world direction)")
+    rre: NDArray = Field(description="float32 (N, C), L1-normalised reciprocal-rank embedding over the LMD classes: "
+                                     "C = cells x frame bins of the artefact (class = cell * bins + bin of the canonical axis's "
+                                     "world direction)")
     top1: list[int] = Field(description="most probable LMD class 0..C-1 (its place cell: class // frame bins)")
     k: int
     model: str | None = Field(None, description="run name of the classifier that answered")

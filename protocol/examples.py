@@ -62,7 +62,8 @@ def examples() -> dict[str, BaseModel]:
     sample = distill.KdSample(workspace="apartment", episode="7-0", step=3, lmd=NDArray.of(_rre(600, 20, 3)), phi_deg=-32.5,
                               shift=11, target=NDArray.of(targets), safe=NDArray.of(np.array(SAFE)), merged=2)
     ex: list[BaseModel] = [
-        ErrorReply(code=ErrorCode.bad_request, message="StepRequest.actions.0: Input should be less than or equal to 12", field="actions.0"),
+        ErrorReply(code=ErrorCode.bad_request, message="StepRequest.actions.0: Input should be less than or equal to 12",
+                   field="actions.0"),
         mesh.HealthRequest(),
         mesh.HealthReply(service="sim", instance="host-42", version="0.1.0", uptime_s=12.5, workspaces=["apartment"],
                          requests=10, errors=1, endpoints=["lmdpgn/sim/apartment/step"], host="host", pid=42),

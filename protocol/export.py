@@ -63,7 +63,8 @@ def expected_files() -> dict[str, bytes]:
     index = {
         "schema_version": SCHEMA_VERSION,
         "prefix_default": "lmdpgn",
-        "encoding": "msgpack map of the model's fields; bytes as bin; arrays {dtype, shape, data}; errors as Zenoh error replies carrying ErrorReply",
+        "encoding": ("msgpack map of the model's fields; bytes as bin; arrays {dtype, shape, data}; "
+                     "errors as Zenoh error replies carrying ErrorReply"),
         "endpoints": [
             {
                 "key": "lmdpgn/" + ep.template,

@@ -115,29 +115,42 @@ def _key_regex(template: str, prefix_: str) -> re.Pattern:
     return re.compile(rx)
 
 
-ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None, "liveliness token: the service instance is up, declared after its queryables (a student: alive/student/{name})")
-HEALTH = Endpoint("{service}/{instance}/health", "query", mesh.HealthRequest, mesh.HealthReply, "version, uptime, workspaces, requests served, errors")
+ALIVE = Endpoint("alive/{service}/{instance}", "liveliness", None, None,
+                 "liveliness token: the service instance is up, declared after its queryables (a student: alive/student/{name})")
+HEALTH = Endpoint("{service}/{instance}/health", "query", mesh.HealthRequest, mesh.HealthReply,
+                  "version, uptime, workspaces, requests served, errors")
 
-SIM_INFO = Endpoint("sim/{workspace}/info", "query", sim.InfoRequest, sim.InfoReply, "workspace facts: grid, goal, start range, free-space box")
+SIM_INFO = Endpoint("sim/{workspace}/info", "query", sim.InfoRequest, sim.InfoReply,
+                    "workspace facts: grid, goal, start range, free-space box")
 SIM_RESET = Endpoint("sim/{workspace}/reset", "query", sim.ResetRequest, sim.Observations, "start episodes; first observations")
 SIM_STEP = Endpoint("sim/{workspace}/step", "query", sim.StepRequest, sim.Observations, "apply one action to each of several episodes")
-SIM_RENDER = Endpoint("sim/{workspace}/render", "query", sim.RenderRequest, sim.RenderReply, "batched rendering of arbitrary poses, for data sets")
+SIM_RENDER = Endpoint("sim/{workspace}/render", "query", sim.RenderRequest, sim.RenderReply,
+                      "batched rendering of arbitrary poses, for data sets")
 SIM_POSE = Endpoint("sim/{workspace}/pose/{episode}", "publish", None, sim.PoseUpdate, "live pose of a running episode")
 # One simulator replica by its instance (the name in its token alive/sim/{instance}): an episode lives in the replica
 # that started it, so a client that spreads episodes over replicas asks each one its own (services/mesh/replicas.py).
 # A literal 'at' chunk, not '@{instance}': Zenoh's '@' chunks are verbatim, which no '*' of an ACL rule matches.
-SIM_AT_INFO = Endpoint("sim/{workspace}/at/{instance}/info", "query", sim.InfoRequest, sim.InfoReply, "workspace facts, from one simulator replica")
-SIM_AT_RESET = Endpoint("sim/{workspace}/at/{instance}/reset", "query", sim.ResetRequest, sim.Observations, "start episodes on one simulator replica")
-SIM_AT_STEP = Endpoint("sim/{workspace}/at/{instance}/step", "query", sim.StepRequest, sim.Observations, "step episodes of one simulator replica")
+SIM_AT_INFO = Endpoint("sim/{workspace}/at/{instance}/info", "query", sim.InfoRequest, sim.InfoReply,
+                       "workspace facts, from one simulator replica")
+SIM_AT_RESET = Endpoint("sim/{workspace}/at/{instance}/reset", "query", sim.ResetRequest, sim.Observations,
+                        "start episodes on one simulator replica")
+SIM_AT_STEP = Endpoint("sim/{workspace}/at/{instance}/step", "query", sim.StepRequest, sim.Observations,
+                       "step episodes of one simulator replica")
 
-ORACLE_DISTANCE = Endpoint("oracle/{workspace}/distance", "query", oracle.DistanceRequest, oracle.DistanceReply, "geodesic distances to the goal (training only)")
-ORACLE_REWARD = Endpoint("oracle/{workspace}/reward", "query", oracle.RewardRequest, oracle.RewardReply, "geodesic progress of transitions (training only)")
-ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.BestActionRequest, oracle.BestActionReply, "the safe action geodesically closest to the goal")
+ORACLE_DISTANCE = Endpoint("oracle/{workspace}/distance", "query", oracle.DistanceRequest, oracle.DistanceReply,
+                           "geodesic distances to the goal (training only)")
+ORACLE_REWARD = Endpoint("oracle/{workspace}/reward", "query", oracle.RewardRequest, oracle.RewardReply,
+                         "geodesic progress of transitions (training only)")
+ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.BestActionRequest, oracle.BestActionReply,
+                              "the safe action geodesically closest to the goal")
 
-EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply, "first-person images to 600-dim RRE")
-EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply, "local maps to phi and the LMD RRE over the artefact's C classes (600 with the defaults: 50 cells x 12 frame bins)")
+EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply,
+                     "first-person images to 600-dim RRE")
+EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply,
+                     "local maps to phi and the LMD RRE over the artefact's C classes (600 with the defaults: 50 cells x 12 frame bins)")
 
-TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply, "Q values, ranks and reciprocal-rank targets")
+TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply,
+                         "Q values, ranks and reciprocal-rank targets")
 TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "greedy safe action of the teacher")
 
 KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made")
@@ -148,7 +161,8 @@ STUDENT_ACT = Endpoint("student/{name}/{workspace}/act", "query", student.Studen
                        f"temperature ({student.ACT_TEMPERATURE} when it names none; the most probable at 0); the student "
                        "declares alive/student/{name}")
 
-EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply, "score a planner on the fixed, seeded test episodes of a workspace")
+EVAL_SCORE = Endpoint("eval/{workspace}/score", "query", evaluate.ScoreRequest, evaluate.ScoreReply,
+                      "score a planner on the fixed, seeded test episodes of a workspace")
 
 ENDPOINTS: list[Endpoint] = [
     ALIVE, HEALTH,

@@ -71,10 +71,12 @@ class ResetRequest(Message):
                        f"kind of image observed is at most {MAX_IMAGE_BATCH_BYTES} (protocol/limits.py)")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     step_limit: int = Field(50, ge=1, le=MAX_STEP_LIMIT, description="steps before the episode ends unsuccessful")
-    starts: list[Pose] | None = Field(None, max_length=MAX_EPISODES, description="explicit start poses (world frame); else drawn from the start-distance range")
+    starts: list[Pose] | None = Field(None, max_length=MAX_EPISODES,
+                                      description="explicit start poses (world frame); else drawn from the start-distance range")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
     tag: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.]+$",
-                            description="namespaces the episode ids, so that clients using the same seed do not replace each other's episodes")
+                            description="namespaces the episode ids, so that clients using the same seed do not replace "
+                                        "each other's episodes")
     first: int = Field(0, ge=0, le=2**31 - 1, description="index k of the first episode started (its id and its generator)")
 
     @model_validator(mode="after")

@@ -43,7 +43,7 @@ from pathlib import Path
 
 from services.core.configs import whole_number
 
-log = logging.getLogger("lmdpgn.demo")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 TEST_STEP_LIMIT = 50
 """steps per test episode (the paper's)"""

@@ -84,7 +84,8 @@ def run(a: argparse.Namespace) -> None:
         w = csv.DictWriter(fh, fieldnames=[k for k in rows[0] if k != "success_ci95"] + ["ci_low", "ci_high"])
         w.writeheader()
         for r in rows:
-            w.writerow({**{k: v for k, v in r.items() if k != "success_ci95"}, "ci_low": r["success_ci95"][0], "ci_high": r["success_ci95"][1]})
+            w.writerow({**{k: v for k, v in r.items() if k != "success_ci95"},
+                        "ci_low": r["success_ci95"][0], "ci_high": r["success_ci95"][1]})
     from services.core.plot import line_plot
 
     q = sorted({r["teacher_queries"] for r in rows})
@@ -95,7 +96,8 @@ def run(a: argparse.Namespace) -> None:
               xlabel="teacher queries", ylabel="test success rate", title=f"student success against teacher queries, {ws}")
     final_raw = by["raw"][-1]
     reach = next((x for x, s in zip(q, by["merged"]) if s >= final_raw), None)
-    summary = {"workspace": ws, "raw_samples": int(len(arr["step"])), "merged_samples": int(len(merge(arr["lmd"], arr["target"], arr["safe"]).merged)),
+    summary = {"workspace": ws, "raw_samples": int(len(arr["step"])),
+               "merged_samples": int(len(merge(arr["lmd"], arr["target"], arr["safe"]).merged)),
                "raw_final_success": final_raw, "merged_reaches_raw_final_at_queries": reach,
                "query_saving": (q[-1] / reach) if reach else None, "seeds": a.seeds,
                "mean_success": {k: dict(zip(q, v)) for k, v in by.items()}, "curve": str(out_dir / "curve.png")}

@@ -172,7 +172,8 @@ def run(name: str, places: int, moves: int, seed: int, noises=(False, True), com
 
 def table(name: str, res: dict) -> str:
     lines = [f"### {name}", "",
-             "| criterion | noise | rotation agree (places) | maps within 15 | mean abs err | 0.25 m within 15 | 0.25 m median | 0.5 m within 15 | 0.5 m median | ms/map |",
+             ("| criterion | noise | rotation agree (places) | maps within 15 | mean abs err | 0.25 m within 15 | 0.25 m median "
+              "| 0.5 m within 15 | 0.5 m median | ms/map |"),
              "|---|---|---|---|---|---|---|---|---|---|"]
     for tag, rows in res.items():
         for label, r in rows.items():

@@ -61,14 +61,16 @@ def run(a: argparse.Namespace) -> None:
             time.sleep(1.5)  # the service reloads a model whose mtime changed; give it a fresh mtime tick
             ev = _json(["eval", "--planner", "teacher", "--workspace", ws, "--episodes", str(a.episodes), "--seed", str(a.test_seed)])
             shutil.copy2(model, model.with_name(f"teacher.seed{seed}.npz"))
-            row = {"workspace": ws, "train_seed": seed, **{k: tr[k] for k in ("episodes", "transitions", "centres", "train_seconds", "time_s")},
+            row = {"workspace": ws, "train_seed": seed,
+                   **{k: tr[k] for k in ("episodes", "transitions", "centres", "train_seconds", "time_s")},
                    **{k: ev[k] for k in ("success_rate", "success_ci95", "spl", "mean_final_distance_m", "collisions_per_episode")}}
             print(json.dumps(row), flush=True)
             if a.jsonl:
                 with open(a.jsonl, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
             rows.append(row)
-    print(f"\n{'workspace':<10} {'seed':>4} {'success [95% CI]':>22} {'SPL':>6} {'episodes':>8} {'centres':>7} {'train s':>7}  where the time went")
+    print(f"\n{'workspace':<10} {'seed':>4} {'success [95% CI]':>22} {'SPL':>6} "
+          f"{'episodes':>8} {'centres':>7} {'train s':>7}  where the time went")
     for r in rows:
         lo, hi = r["success_ci95"]
         where = ", ".join(f"{k} {v:.0f}" for k, v in r["time_s"].items())

@@ -57,14 +57,20 @@ def run_seed(seed: int, root: Path, extra: list[str]) -> tuple[Path, float]:
 
 
 def load(report_dir: Path) -> tuple[dict, list[dict]]:
-    """(the report's header: train_seed, seed, ...; its entries)"""
+    """(the report's header: train_seed, seed, data_dir, ..., with ``stages``: {stage: (seconds,
+    detail)} from its stage table; its entries)"""
     entries = json.loads((report_dir / "report.json").read_text())
-    head = {}
+    head: dict = {"stages": {}}
     for line in (report_dir / "report.md").read_text().splitlines():
-        if line.startswith("profile "):
+        if line.startswith("profile ") and "train_seed" not in head:
             words = line.replace(",", "").split()
-            head = dict(zip(words[::2], words[1::2]))
-            break
+            head.update(zip(words[::2], words[1::2]))
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and ": " in cells[0]:
+            try:
+                head["stages"][cells[0]] = (float(cells[1]), cells[2])
+            except ValueError:
+                pass
     return head, entries
 
 
@@ -104,7 +110,18 @@ def make_page(runs: list[tuple[dict, list[dict]]], command: str, seconds: list[f
             met.append(ok)
             out.append(f"| {s} | {ws} | {100 * t['success_rate']:.1f} | {100 * st['success_rate']:.1f} | {st['spl']:.3f} | "
                        f"{o['spl']:.3f} | {'yes' if ok else '**no**'} |")
-    out += ["", f"The student met both targets in {sum(met)} of {len(met)} runs."]
+    out += ["", f"The student met both targets in {sum(met)} of {len(met)} runs.", "",
+            "## The student seeds each run chose among", "",
+            "Success on the selection starts (never test starts) of each student seed, and the one served:", "",
+            "| train seed | workspace | choice |", "|---:|---|---|"]
+    for h, _ in runs:
+        for ws in workspaces:
+            _, detail = h["stages"].get(f"{ws}: student", (0.0, "-"))
+            out.append(f"| {h.get('train_seed', '?')} | {ws} | {detail} |")
+    trained = [sum(t for name, (t, _) in h["stages"].items() if not name.startswith(("mesh", "report"))) for h, _ in runs]
+    if all(trained):
+        out += ["", "Stage time of each demo from empty (training and scoring, the mesh's start and stop left out): "
+                + ", ".join(f"seed {s}: {t / 60:.1f} min" for s, t in zip(seeds, trained)) + "."]
     if any(x is not None for x in seconds):
         out += ["", "Wall time of each demo from empty: " + ", ".join(
             f"seed {s}: {x / 60:.1f} min" for s, x in zip(seeds, seconds) if x is not None) + "."]
@@ -130,8 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         command = page.command_line(MODULE, argv)
     else:
         dirs, seconds = a.reports, [None] * len(a.reports)
-        command = "\n".join(f"lmdpgn demo --train-seed {load(d)[0].get('train_seed', '?')} --data-dir data/seed{load(d)[0].get('train_seed', '?')}"
-                            for d in dirs) + "\n" + page.command_line(MODULE, argv)
+        heads = [load(d)[0] for d in dirs]
+        command = "\n".join(f"lmdpgn demo --train-seed {h.get('train_seed', '?')} --data-dir {h.get('data_dir', '?')}  "
+                            "# from an empty data folder" for h in heads) + "\n" + page.command_line(MODULE, argv)
     text = make_page([load(d) for d in dirs], command, seconds)
     page.write(a.out, text)
     print(text)

@@ -39,7 +39,8 @@ def main() -> None:
     occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = OCCUPIED
     occ[100:400:50, 50:550] = OCCUPIED
     blank = np.zeros((1, 3), np.uint8)
-    big = Workspace("grid600x500", occ, np.zeros(occ.shape, np.int16), blank, blank, np.zeros(occ.shape + (3,), np.uint8), goal=(30.05, 27.55))
+    big = Workspace("grid600x500", occ, np.zeros(occ.shape, np.int16), blank, blank, np.zeros(occ.shape + (3,), np.uint8),
+                    goal=(30.05, 27.55))
     print(f"dijkstra on an open 600 x 500 grid: {best_of(lambda: geodesic.compute_field(big), 3):.2f} s")
 
 

@@ -96,7 +96,8 @@ def bench_inprocess(workspace: str, seconds: float) -> tuple[dict[int, float], d
     reset = lambda req: sim.reset(req, workspace=workspace)  # noqa: E731
     spec = _spec()
     rate, call_ms, sizes = {}, {}, {}
-    print(f"\n(a) in-process Simulator.step, one CPU, fpv {FPV_SIZE}x{FPV_SIZE} + local map {LMAP_SIZE}x{LMAP_SIZE} + motion, '{workspace}'")
+    print(f"\n(a) in-process Simulator.step, one CPU, fpv {FPV_SIZE}x{FPV_SIZE} + local map {LMAP_SIZE}x{LMAP_SIZE} "
+          f"+ motion, '{workspace}'")
     print(f"{'batch':>6} {'steps/s':>9} {'ms/call':>8} {'calls':>6} {'resets':>6} {'reply_KB':>9}")
     for batch in INPROC_BATCHES:
         eps = Episodes(reset, batch, seed=1000 + batch)
@@ -158,7 +159,8 @@ def bench_mesh(workspace: str, seconds: float, inproc: dict[int, float], handler
             raw_key, raw_payload = f"{PREFIX}/raw/{reply_bytes}", b"q" * req_bytes
             eps = Episodes(reset, batch, seed=5000 + batch)
             for _ in range(3):  # warm both paths
-                eps.update(call(session, step_key, StepRequest(episodes=eps.ids(), actions=eps.actions(), observe=spec), Observations, timeout=60.0))
+                eps.update(call(session, step_key, StepRequest(episodes=eps.ids(), actions=eps.actions(), observe=spec),
+                                Observations, timeout=60.0))
                 for r in session.get(raw_key, payload=raw_payload, timeout=10.0):
                     r.ok.payload.to_bytes()
             call_t, raw_t = [], []

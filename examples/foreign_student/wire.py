@@ -204,7 +204,8 @@ def _check(v, node: dict, root: dict, model: str, path: str) -> None:
         for i, item in enumerate(v if "items" in node else ()):
             _check(item, node["items"], root, model, f"{path}.{i}" if path else str(i))
     if isinstance(v, dict) and "properties" in node:
-        at = (lambda k: f"{path}.{k}" if path else str(k))
+        def at(k):
+            return f"{path}.{k}" if path else str(k)
         for name in node.get("required", ()):
             if name not in v:
                 raise WireError("bad_request", f"{model}.{at(name)}: field required", at(name))

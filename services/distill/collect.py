@@ -26,7 +26,7 @@ from services.mesh import retry
 from services.mesh.replicas import SpreadEpisodes
 from services.mesh.runtime import ask, publish
 
-log = logging.getLogger("lmdpgn.distill")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 TAG = "kd"
 

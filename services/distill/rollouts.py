@@ -42,7 +42,7 @@ from services.core.seeds import training_reset_seed
 from services.distill.frames import to_canonical
 from services.distill.store import KdStore, StoreError, store_path
 
-log = logging.getLogger("lmdpgn.distill")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 @dataclass

@@ -20,7 +20,7 @@ from services.distill.store import KdStore, StoreError, store_path
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
 
-log = logging.getLogger("lmdpgn.distill")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 def _rows(st: KdStore) -> tuple[list[tuple], list[tuple]]:

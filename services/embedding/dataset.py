@@ -36,7 +36,7 @@ from services.core.atomic import write_atomic
 from services.embedding.lmd import DEFAULT_REGION, CompassFn, ReferenceRegion, canonicalise
 from services.embedding.places import FitsFn, PlaceGrid, sample_poses_per_class
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 RENDER_BATCH = 256
 """Poses per render request."""

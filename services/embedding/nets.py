@@ -181,7 +181,7 @@ def fit_classifier(model: nn.Module, data, *, epochs: int, batch_size: int, lr: 
     import logging
     import time
 
-    log = logger or logging.getLogger(__name__)
+    log = logger or logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
     gen = torch.Generator().manual_seed(seed)
     get = data if callable(data) else (lambda _ep: data)
     model.to(memory_format=torch.channels_last)  # measured: ~30 % faster convolutions on this CPU

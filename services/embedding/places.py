@@ -33,7 +33,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 N_HEADINGS = 12
 HEADING_STEP_DEG = 30.0

@@ -33,7 +33,7 @@ from services.embedding import artefacts
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
 
-log = logging.getLogger("lmdpgn.embedding")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 """the first 8 bytes of every PNG file"""

@@ -29,7 +29,7 @@ from services.embedding.dataset import (
 )
 from services.embedding.places import N_HEADINGS, FitsFn, PlaceGrid
 
-log = logging.getLogger("train_fpv")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 @dataclass

@@ -37,7 +37,7 @@ from services.embedding.places import (
     PlaceGrid,
 )
 
-log = logging.getLogger("train_lmd")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 @dataclass

@@ -55,7 +55,7 @@ from services.mesh.replicas import SpreadEpisodes
 from services.mesh.retry import ServiceLost, retrying, service_label
 from services.mesh.runtime import NoReply, RemoteError, ask
 
-log = logging.getLogger("lmdpgn.evaluate")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
 
@@ -240,7 +240,8 @@ class PpoPlanner:
         return str(self.policy.path)
 
     def act(self, states, obs, index):
-        raw = lambda img: None if img is None else img.array.to_numpy()
+        def raw(img):
+            return None if img is None else img.array.to_numpy()
         safe = np.array([s.safe for s in states], dtype=bool)
         return self.policy.act(raw(obs.fpv), raw(obs.local_map), safe).tolist()
 

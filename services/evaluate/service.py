@@ -43,7 +43,7 @@ from services.evaluate.pictures import MapView, Panel, draw_panels, episode_titl
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, alive, ask, wait_for_signal
 
-log = logging.getLogger("lmdpgn.evaluate")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 MAX_EPISODES = limits.MAX_EPISODES
 """episodes per request: the simulator starts at most this many in one reset, and one reset is

@@ -55,7 +55,8 @@ class MeshConfig:
     def from_env(cls, connect: str | list[str] | None = None, listen: str | list[str] | None = None,
                  config_file: str | None = None, prefix: str | None = None, secure: str | None = None,
                  principal: str | None = None) -> MeshConfig:
-        as_list = lambda v: _split(v) if isinstance(v, str) or v is None else list(v)
+        def as_list(v):
+            return _split(v) if isinstance(v, str) or v is None else list(v)
         return cls(
             connect=as_list(connect) or _split(os.environ.get("LMDPGN_CONNECT")),
             listen=as_list(listen) or _split(os.environ.get("LMDPGN_LISTEN")),

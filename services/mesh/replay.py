@@ -26,7 +26,7 @@ from protocol.sim import (
 from services.mesh.retry import retrying, service_label
 from services.mesh.runtime import ask
 
-log = logging.getLogger("lmdpgn.replay")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 _AT = {keys.SIM_RESET: keys.SIM_AT_RESET, keys.SIM_STEP: keys.SIM_AT_STEP, keys.SIM_INFO: keys.SIM_AT_INFO}
 """a workspace's shared endpoint -> the same at one replica's address"""

@@ -41,7 +41,7 @@ from protocol.sim import (
 from services.mesh.replay import SimEpisodes
 from services.mesh.runtime import NoReply, RemoteError, alive, ask
 
-log = logging.getLogger("lmdpgn.replicas")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 def sim_replicas(session, workspace: str, prefix: str | None = None, timeout: float = 2.0) -> list[str]:

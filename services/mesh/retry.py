@@ -26,7 +26,7 @@ from typing import TypeVar
 
 from services.mesh.runtime import NoReply, RemoteError
 
-log = logging.getLogger("lmdpgn.retry")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 T = TypeVar("T")
 

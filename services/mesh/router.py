@@ -7,7 +7,7 @@ import logging
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, wait_for_signal
 
-log = logging.getLogger("lmdpgn.router")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 def main(cfg: MeshConfig) -> int:

@@ -24,16 +24,18 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
+import numpy as np
 import zenoh
 from pydantic import BaseModel
 
 from protocol import keys
 from protocol.codec import DecodeError, decode, decode_error, encode
-from protocol.common import ErrorCode, ErrorReply
+from protocol.common import ErrorCode, ErrorReply, NDArray
 from protocol.keys import Endpoint
 from protocol.mesh import HealthReply, HealthRequest
+from services.core.arrays import array_problem
 
-log = logging.getLogger("lmdpgn.mesh")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 R = TypeVar("R", bound=BaseModel)
 
@@ -48,6 +50,14 @@ class ServiceError(Exception):
         self.code = ErrorCode(code)
         self.message = message
         self.field = field
+
+
+def check_array(a: NDArray, field: str, dtype: str | tuple[str, ...], shape: tuple[int | str, ...],
+                n: tuple[int, int] | None = None, why: str = "") -> np.ndarray:
+    """``a`` as numpy if it fits (services/core/arrays.py says how), else ``bad_request`` naming ``field``."""
+    if problem := array_problem(a, field, dtype, shape, n, why):
+        raise ServiceError("bad_request", problem, field)
+    return a.to_numpy()
 
 
 class RemoteError(RuntimeError):
@@ -109,7 +119,8 @@ def call(session: zenoh.Session, key: str, request: BaseModel, reply_model: type
             try:
                 return decode(reply.ok.payload.to_bytes(), reply_model)
             except DecodeError as exc:
-                raise RemoteError(key, ErrorReply(code=ErrorCode.internal, message=f"reply does not decode: {exc.message}", field=exc.field)) from None
+                raise RemoteError(key, ErrorReply(code=ErrorCode.internal, message=f"reply does not decode: {exc.message}",
+                                                  field=exc.field)) from None
         payload = reply.err.payload.to_bytes()
         if payload == TIMEOUT_PAYLOAD:
             raise NoReply(f"no reply on {key} within {timeout:g} s: the time ran out (a service took the query "

@@ -217,7 +217,8 @@ def client_config(folder: str, principal: str, connect: list[str], secret: str |
                   must_exist: bool = True) -> dict:
     """A client's Zenoh configuration for ``principal`` (its password read from the folder unless
     ``secret`` is given). Paths are as ``folder`` is written: relative ones to the working directory."""
-    f = lambda name, what: _file(folder, name, what, must_exist)
+    def f(name, what):
+        return _file(folder, name, what, must_exist)
     return {
         "mode": "client",
         "connect": {"endpoints": check_endpoints(list(connect), "connects to")},
@@ -239,7 +240,8 @@ def router_config(folder: str, listen: list[str], prefix: str | None = None,
                   principal_names: list[str] | None = None, must_exist: bool = True) -> dict:
     """The router's Zenoh configuration: TLS listener, mutual certificates, the user dictionary and
     the ACL of ``principal_names`` (default: every principal of the dictionary)."""
-    f = lambda name, what: _file(folder, name, what, must_exist)
+    def f(name, what):
+        return _file(folder, name, what, must_exist)
     names = principal_names if principal_names is not None else [u for u in users(folder) if u != ROUTER]
     return {
         "mode": "router",

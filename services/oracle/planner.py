@@ -39,7 +39,7 @@ Measured (``python -m services.oracle.planner --episodes 1000 --seed 1``, starts
 workspace's ``start_distance``, 50 steps): success 1.000 on apartment, office, house,
 nav2_warehouse and tb3_world, 0.998 on willow_garage, 0.992 on intel_lab; SPL 0.96-0.995;
 no collisions (the oracle only takes safe actions). Without the escape search: 0.984 on
-intel_lab, 0.980 on willow_garage. ``tests/unit/test_planner.py`` checks >= 95% on a
+intel_lab, 0.980 on willow_garage. ``tests/unit/oracle/test_planner.py`` checks >= 95% on a
 synthetic flat.
 
 Start poses

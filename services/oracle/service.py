@@ -36,7 +36,7 @@ from services.mesh.runtime import (
 )
 from services.oracle import planner
 
-log = logging.getLogger("lmdpgn.oracle")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 WORKERS = 4
 """requests each oracle endpoint answers at once"""
@@ -90,7 +90,8 @@ class Oracle:
                 info = ask(self.session, keys.SIM_INFO, InfoRequest(), timeout=10.0, prefix=self.prefix, workspace=workspace)
             except NoReply:
                 self._forget(workspace)
-                raise ServiceError("not_ready", f"the oracle needs the simulator for {workspace!r}, and none answered; start `lmdpgn serve sim --workspace {workspace}`") from None
+                raise ServiceError("not_ready", f"the oracle needs the simulator for {workspace!r}, and none answered; "
+                                                f"start `lmdpgn serve sim --workspace {workspace}`") from None
             except RemoteError as exc:
                 self._forget(workspace)
                 raise ServiceError("not_found", f"simulator: {exc.error.message}") from None

@@ -54,7 +54,7 @@ from services.core import seeds
 from services.core.atomic import write_atomic
 from services.ppo.policy import FORMAT, meta_path, model_path
 
-log = logging.getLogger("lmdpgn.ppo.train")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 TRAIN_SEED = seeds.TRAINING
 """training episodes use simulator seeds from here on: far from the evaluation's seeds (0, 1, ...)"""

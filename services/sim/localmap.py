@@ -15,7 +15,7 @@ Turning the robot by +a degrees (counter-clockwise seen from above, to its left)
 content by a degrees clockwise about the centre pixel, i.e. by ``-a`` in the sense of
 ``cv2.getRotationMatrix2D`` (whose positive angle is counter-clockwise on screen):
     map(x, y, psi + a) ~ cv2.warpAffine(map(x, y, psi), cv2.getRotationMatrix2D((c, c), -a, 1))
-up to resampling (tests/unit/test_localmap.py measures it).
+up to resampling (tests/unit/sim/test_localmap.py measures it).
 
 Content
 -------

@@ -61,7 +61,7 @@ from services.core.grid import (
 )
 from services.sim import paint
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 class MapError(ValueError):

@@ -35,7 +35,7 @@ from services.sim import episodes, localmap, render
 from services.sim.noise import FpvNoise, LocalMapNoise
 from services.sim.workspaces import load_workspace
 
-log = logging.getLogger("lmdpgn.sim")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 EVAL_STEP_LIMIT = 50
 TRAIN_STEP_LIMIT = 4

@@ -31,12 +31,13 @@ from services.mesh.runtime import (
     Service,
     ServiceError,
     ask,
+    check_array,
     wait_for_signal,
 )
 from services.student.mlp import ACT_TEMPERATURE, act, canonical_probs, input_dim
 from services.student.train import StudentError, load_student, student_path
 
-log = logging.getLogger("lmdpgn.student")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 class Student:
     def __init__(self, session, name: str, data_dir: str | Path = "data", prefix: str | None = None,
@@ -68,20 +69,14 @@ class Student:
         return model
 
     def act(self, req: StudentActRequest, name: str, workspace: str) -> StudentActReply:
-        safe = req.safe.to_numpy()
-        if req.safe.dtype != "bool" or safe.ndim != 2 or safe.shape[1] != NUM_ACTIONS or not 1 <= safe.shape[0] <= MAX_BATCH:
-            raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
-                               f"got {req.safe.dtype} {req.safe.shape}", "safe")
+        safe = check_array(req.safe, "safe", "bool", ("N", NUM_ACTIONS), n=(1, MAX_BATCH))
         n_maps = 1 if req.local_maps.format == "png" or len(req.local_maps.array.shape) == 3 else req.local_maps.array.shape[0]
         if n_maps != safe.shape[0]:
             raise ServiceError("bad_request", f"{n_maps} local maps but {safe.shape[0]} safe masks", "local_maps")
         temperature = self.temperature if req.temperature is None else req.temperature
         draws = None
         if req.draws is not None:
-            draws = req.draws.to_numpy()
-            if req.draws.dtype != "float64" or draws.shape != (safe.shape[0],):
-                raise ServiceError("bad_request", f"draws must be float64 ({safe.shape[0]},), one per map, got "
-                                   f"{req.draws.dtype} {draws.shape}", "draws")
+            draws = check_array(req.draws, "draws", "float64", (safe.shape[0],), why=", one per map")
             if not np.all((draws >= 0) & (draws < 1)):
                 raise ServiceError("bad_request", "draws must lie in [0, 1)", "draws")
         elif temperature > 0:

@@ -16,8 +16,8 @@ import io
 import logging
 import time
 from dataclasses import dataclass
-from typing import ClassVar
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -27,7 +27,7 @@ from protocol.limits import MAX_ARTEFACT_BYTES, MAX_STUDENT_INPUT
 from services.core.atomic import write_atomic
 from services.student.mlp import build_mlp, kl_loss
 
-log = logging.getLogger("lmdpgn.student.train")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 FORMAT = "lmd-pgn/student/1"
 
@@ -142,7 +142,8 @@ def _train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray
             val_loss = float(kl_loss(vl, y[val]))
             agree = _agreement(vl, y[val], m[val])
         history.append({"epoch": ep + 1, "train_kl": total / max(1, len(tr)), "val_kl": val_loss, "val_agreement": agree})
-        log.info("epoch %d/%d train_kl=%.4f val_kl=%.4f val_agreement=%.3f", ep + 1, config.epochs, history[-1]["train_kl"], val_loss, agree)
+        log.info("epoch %d/%d train_kl=%.4f val_kl=%.4f val_agreement=%.3f", ep + 1, config.epochs, history[-1]["train_kl"],
+                 val_loss, agree)
         if val_loss < best_loss:
             best_loss = val_loss
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}

@@ -28,13 +28,14 @@ from services.mesh.runtime import (
     Service,
     ServiceError,
     ask,
+    check_array,
     wait_for_signal,
 )
 from services.teacher.nnql import NNQL, NNQLError
 from services.teacher.ranks import best_safe_action, rank_targets, safe_ranks
 from services.teacher.train import teacher_path
 
-log = logging.getLogger("lmdpgn.teacher")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 class Teacher:
     def __init__(self, session, data_dir: str | Path = "data", prefix: str | None = None):
@@ -61,20 +62,14 @@ class Teacher:
         return nnql, meta
 
     def _states(self, req: RanksRequest, workspace: str, nnql: NNQL, meta: dict) -> tuple[np.ndarray, np.ndarray]:
-        safe = req.safe.to_numpy()
-        if req.safe.dtype != "bool" or safe.ndim != 2 or safe.shape[1] != NUM_ACTIONS or not 1 <= safe.shape[0] <= MAX_BATCH:
-            raise ServiceError("bad_request", f"safe must be bool (N, {NUM_ACTIONS}) with 1 <= N <= {MAX_BATCH}, "
-                               f"got {req.safe.dtype} {req.safe.shape}", "safe")
+        safe = check_array(req.safe, "safe", "bool", ("N", NUM_ACTIONS), n=(1, MAX_BATCH))
         n = safe.shape[0]
         if n * nnql.n_centres > MAX_TEACHER_PAIRS:  # every state is compared with every centre
             raise ServiceError("bad_request", f"{n} states against this teacher's {nnql.n_centres} centres are over the limit of "
                                f"{MAX_TEACHER_PAIRS} state-centre pairs per request: send at most "
                                f"{MAX_TEACHER_PAIRS // nnql.n_centres} states at a time", "safe")
         if req.states is not None:
-            x = req.states.to_numpy()
-            if req.states.dtype not in ("float32", "float64") or x.shape != (n, nnql.config.dim):
-                raise ServiceError("bad_request", f"states must be float32 ({n}, {nnql.config.dim}) to match safe, "
-                                   f"got {req.states.dtype} {req.states.shape}", "states")
+            x = check_array(req.states, "states", ("float32", "float64"), (n, nnql.config.dim), why=" to match safe")
             if not np.isfinite(x).all():
                 raise ServiceError("bad_request", "states must be finite numbers", "states")
             return x.astype(np.float32), safe

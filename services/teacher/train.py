@@ -54,7 +54,7 @@ from protocol.actions import NUM_ACTIONS
 from services.core.seeds import training_reset_seed
 from services.teacher.nnql import NNQL, NNQLConfig, NNQLError
 
-log = logging.getLogger("lmdpgn.teacher.train")
+log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
 
 @dataclass
