@@ -172,11 +172,11 @@ def test_up_with_the_run_dir_of_another_running_mesh_is_refused_in_one_sentence(
 
 
 def test_up_hands_its_data_dir_to_every_service_and_its_run_dir_to_up(monkeypatch, tmp_path):
-    from services import cli
+    from services.cli import mesh as cli_mesh
 
     seen = {}
     monkeypatch.setattr(processes, "up", lambda cfg, workspaces, **kwargs: seen.update(kwargs) or [])
-    monkeypatch.setattr(cli, "_cmd_status", lambda a: 0)
+    monkeypatch.setattr(cli_mesh, "run_status", lambda a: 0)
     assert main(["up", "--data-dir", str(tmp_path / "data"), "--run-dir", str(tmp_path / "run"), "--sim-replicas", "2"]) == 0
     assert seen["run_dir"] == tmp_path / "run"
     assert [name for name, _, _ in seen["services"]][:2] == ["sim", "sim-2"]
