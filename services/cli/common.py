@@ -10,6 +10,7 @@ import math
 import sys
 
 from protocol.limits import MAX_SEED
+from services.core.configs import finite_number, whole_number
 from services.mesh.config import MeshConfig
 
 
@@ -29,35 +30,10 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see `{self.prog} --help`)\n")
 
 
-def int_range(lo: int, hi: int):
-    """An argparse type: an integer in [lo, hi], else one sentence saying the range."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{value} is outside {lo}..{hi}")
-        return value
-
-    parse.__name__ = "int"  # argparse names the type in its messages
-    return parse
-
-
-def float_range(lo: float, hi: float):
-    """An argparse type: a finite number in [lo, hi]."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{text} is outside {lo:g}..{hi:g}")
-        return value
-
-    parse.__name__ = "float"
-    return parse
-
+int_range = whole_number
+"""An argparse type: a whole number in [lo, hi], else one sentence saying the range."""
+float_range = finite_number
+"""An argparse type: a finite number in [lo, hi], else one sentence saying the range."""
 
 SEED = int_range(0, MAX_SEED)
 """--seed of every command: one bound across the contract (protocol/limits.py MAX_SEED)"""

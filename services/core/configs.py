@@ -83,8 +83,17 @@ def whole_number(lo: int, hi: int):
     return _number(int, lo, hi)
 
 
+def finite_number(lo: float, hi: float):
+    """An argparse type: a finite number in [lo, hi], refused in one sentence otherwise."""
+    return _number(float, lo, hi)
+
+
+def _bound(x) -> str:
+    return "" if x is None else str(x) if isinstance(x, int) else f"{x:g}"  # 2^63 - 1 in full, not 9.22337e+18
+
+
 def _span(lo, hi) -> str:
-    return f"{'' if lo is None else f'{lo:g}'}..{'' if hi is None else f'{hi:g}'}"
+    return f"{_bound(lo)}..{_bound(hi)}"
 
 
 def add_config_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, prefix: str = "",

@@ -38,6 +38,7 @@ from services.distill.store import KdStore, store_path
 from services.evaluate.episodes import StudentPlanner
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import RemoteError, Service, alive, ask
+from tests.child import stop, wait_live
 from tests.conftest import free_port
 from tests.fakes import FakeLmd, corner_maps, raw
 
@@ -110,20 +111,10 @@ def mesh(tmp_path_factory):
                                 cwd=folder, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT)
     m = Mesh(cfg, session, proc, err)
     try:
-        deadline = time.monotonic() + 60.0
-        while not m.live():
-            assert proc.poll() is None, f"the student exited ({proc.returncode}):\n{m.stderr()[-3000:]}"
-            assert time.monotonic() < deadline, f"no token alive/student/{NAME} within 60 s:\n{m.stderr()[-3000:]}"
-            time.sleep(0.05)
+        wait_live(proc, m.live, f"token alive/student/{NAME}", m.stderr)
         yield m
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop(proc)
         session.close()
         emb.close()
         distill.close()

@@ -17,7 +17,6 @@ on the same 100 seeded test episodes.
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
@@ -36,6 +35,7 @@ from services.distill.collect import MeshKdEnv
 from services.distill.rollouts import Batch
 from services.mesh.config import open_session
 from services.mesh.runtime import Service, alive, ask, wait_for
+from tests.child import stop, wait_live
 
 WS = "apartment"
 NAME = "numpy_softmax"
@@ -137,20 +137,11 @@ def foreign_student(mesh, mesh_cfg, tmp_path):
                                  mesh_cfg.connect[0], "--prefix", mesh_cfg.prefix, "--wait", "30", "--max-seconds", "300"],
                                 cwd=folder, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60.0
-        while ("student", NAME) not in alive(mesh, mesh_cfg.prefix, "student", timeout=1.0):
-            assert proc.poll() is None, f"the student exited ({proc.returncode}):\n{log.read_text()[-3000:]}"
-            assert time.monotonic() < deadline, f"no token alive/student/{NAME} within 60 s:\n{log.read_text()[-3000:]}"
-            time.sleep(0.1)
+        wait_live(proc, lambda: ("student", NAME) in alive(mesh, mesh_cfg.prefix, "student", timeout=1.0),
+                  f"token alive/student/{NAME}", log.read_text, poll_s=0.1)
         yield log
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop(proc)
 
 
 def score(session, prefix: str, planner: str) -> ScoreReply:
