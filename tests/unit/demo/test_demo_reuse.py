@@ -1,0 +1,67 @@
+"""What the demo takes as already done: a student only when its selection record chose it, and
+artefacts only when made with the run's training seed (services/demo.py)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from services import demo
+from services.student import selection
+from services.student.mlp import build_mlp
+from services.student.train import FORMAT, save_student
+
+WS = "apartment"
+
+
+@pytest.fixture
+def ws(tmp_path):
+    """A workspace folder with a data set and, written after it, a student of run ``run-b``."""
+    w = demo.Workspace(WS, str(tmp_path))
+    w.samples.parent.mkdir(parents=True)
+    w.samples.write_bytes(b"npz")
+    os.utime(w.samples, ns=(1, 1))  # older than anything written now
+    save_student(w.student, build_mlp(8), {"format": FORMAT, "workspace": WS, "name": "mlp", "d_in": 8, "run_name": "run-b"})
+    return w
+
+
+def _record(w, chosen_run):
+    tried = [selection.Candidate(seed=i, run_name=f"run-{c}", success_rate=0.9, spl=0.7, path=f"p{i}")
+             for i, c in enumerate("ab")]
+    chosen = next(c for c in tried if c.run_name == chosen_run)
+    selection.write_record(w.student, tried, chosen, selection_seed=1, episodes=200)
+
+
+def test_a_student_its_record_chose_is_reused(ws):
+    _record(ws, "run-b")
+    assert demo.student_run(ws) == "run-b"
+
+
+def test_a_student_without_a_record_is_trained_again(ws):
+    assert demo.student_run(ws) is None
+
+
+def test_a_student_file_left_by_an_interrupted_choice_is_trained_again(ws):
+    _record(ws, "run-a")  # the record chose another seed than the file on disk
+    assert demo.student_run(ws) is None
+
+
+def test_a_student_older_than_its_data_set_is_trained_again(ws):
+    _record(ws, "run-b")
+    os.utime(ws.student, ns=(0, 0))
+    assert demo.student_run(ws) is None
+
+
+def test_a_data_set_of_another_seed_is_stale(ws, monkeypatch):
+    class Meta:
+        meta = {"episodes": 1024, "lmd_model": "lmd-run", "seed": 0}
+
+    monkeypatch.setattr(demo, "lmd_run", lambda w: "lmd-run")
+    monkeypatch.setattr("services.distill.store.KdStore.open", classmethod(lambda cls, d, w: Meta()))
+    ws.teacher.parent.mkdir(parents=True, exist_ok=True)
+    ws.teacher.write_bytes(b"t")
+    os.utime(ws.teacher, ns=(0, 0))
+    profile = demo.PROFILES["default"]
+    assert demo.kd_state(profile, ws, train_seed=0) == "fresh"
+    assert demo.kd_state(profile, ws, train_seed=1) == "stale"
