@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.core.configs import whole_number
+from services.student.selection import Candidate
 
 log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
@@ -334,7 +335,7 @@ def student_run(ws: Workspace) -> str | None:
     return run if run and run == selection.chosen_run(ws.student) else None
 
 
-def choose_student(profile: Profile, ws: Workspace, session, cfg, train_seed: int) -> tuple[list, object]:
+def choose_student(profile: Profile, ws: Workspace, session, cfg, train_seed: int) -> tuple[list[Candidate], Candidate]:
     """Train the profile's student seeds on the workspace's data set, drive each through
     ``eval/{ws}/score`` on the selection starts (never a test seed), serve the best: (tried, chosen).
 

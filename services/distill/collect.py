@@ -104,7 +104,8 @@ def on_lost(exc: Exception, attempt: int) -> float:
     return retry.on_lost(exc, attempt, "a service of the round")
 
 
-def run_collection(session, config: rollouts.Config, prefix: str | None = None, show_progress: bool = True) -> dict:
+def run_collection(session, config: rollouts.Config, prefix: str | None = None,
+                   show_progress: bool = True) -> rollouts.CollectionResult:
     """``lmdpgn distill``: collect with a progress bar, publish each round, stop cleanly on SIGTERM."""
     from tqdm import tqdm
 

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, NamedTuple, Protocol
+from typing import ClassVar, NamedTuple, NotRequired, Protocol, TypedDict
 
 import numpy as np
 
@@ -166,9 +166,26 @@ def collect_round(config: Config, env: KdEnv, round_index: int, spent: list[int]
     return out
 
 
+class CollectionResult(TypedDict):
+    """What a collection returns (``lmdpgn distill --json`` prints most of it)."""
+
+    workspace: str
+    raw_samples: int
+    """samples in the data set now, of every round"""
+    teacher_queries: int
+    episodes: int
+    seconds: float
+    path: str
+    finished: bool
+    merged_samples: NotRequired[int]
+    """set by the mesh job: the set's size after merging"""
+    interrupted: NotRequired[bool]
+    """set by the mesh job: a signal stopped it"""
+
+
 def collect(config: Config, env: KdEnv, publish: Callable[[list[tuple]], None] | None = None,
             stop: threading.Event | None = None, progress: Callable[[int, dict], None] | None = None,
-            on_lost: Callable[[Exception, int], float] | None = None) -> dict:
+            on_lost: Callable[[Exception, int], float] | None = None) -> CollectionResult:
     """Collect until ``config.episodes`` episodes are done (resuming the store's rounds).
 
     ``publish(samples)`` is called with each round's new samples after the store is written;

@@ -8,6 +8,7 @@ The training itself is train_fpv.py and train_lmd.py, which know nothing of Zeno
 from __future__ import annotations
 
 import time
+from typing import TypedDict
 
 import numpy as np
 
@@ -56,8 +57,23 @@ def place_inputs(info: InfoReply):
     return PlaceGrid.from_bbox(info.free_bbox), (lambda x, y: motion.disk_fits(ws, x, y))
 
 
+class EmbeddingResult(TypedDict, total=False):
+    """What training the classifiers returns (``lmdpgn train embedding --json`` prints it): each
+    trainer's metrics, prefixed ``fpv_`` and ``lmd_``; those of a classifier left out (``only``)
+    are absent."""
+
+    workspace: str
+    fpv_top1: float
+    """held-out place-class accuracy of the first-person classifier"""
+    fpv_cell_top1: float
+    """its held-out accuracy at the level of place cells"""
+    lmd_top1: float
+    """held-out class accuracy of the local map classifier"""
+    train_seconds: float
+
+
 def train_embedding(session, fpv_config: train_fpv.Config, lmd_config: train_lmd.Config,
-                    prefix: str | None = None, only: str | None = None) -> dict:
+                    prefix: str | None = None, only: str | None = None) -> EmbeddingResult:
     """Train the FPV and the LMD classifier of a workspace (``fpv_config.workspace``); write both
     artefacts under ``{data_dir}/models/{workspace}/``, where the embedding service reads them.
     ``only`` ``fpv`` or ``lmd`` trains that one and leaves the other's artefact as it is (an LMD

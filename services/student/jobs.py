@@ -35,7 +35,7 @@ def fetch_dataset(session, workspace: str, merged: bool = True, prefix: str | No
             "ids": [f"{s.episode}/{s.step}" for s in rows]}
 
 
-def train_student(session, config: train.Config, prefix: str | None = None) -> dict:
+def train_student(session, config: train.Config, prefix: str | None = None) -> train.StudentResult:
     data = fetch_dataset(session, config.workspace, merged=not config.raw, prefix=prefix)
     result = train.train(config, data["lmd"], data["target"], data["safe"],
                          meta={"dataset": {"merged": not config.raw, "samples": len(data["ids"]),

@@ -17,7 +17,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, NotRequired, TypedDict
 
 import numpy as np
 import torch
@@ -87,7 +87,26 @@ def _agreement(logits: torch.Tensor, target: torch.Tensor, safe: torch.Tensor) -
     return float((s == t).float().mean()) if len(s) else float("nan")
 
 
-def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None = None) -> dict:
+class StudentResult(TypedDict):
+    """What a student training returns (``lmdpgn train student --json`` prints it)."""
+
+    workspace: str
+    name: str
+    samples: int
+    raw: bool
+    val_kl: float
+    """held-out KL of the kept epoch, nats"""
+    val_agreement: float
+    """held-out share where the student's best safe action is the teacher's"""
+    best_epoch: int
+    train_seconds: float
+    model: str
+    run_dir: str
+    raw_samples: NotRequired[int]
+    """set by the mesh job: the raw samples the (merged) set stands for"""
+
+
+def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None = None) -> StudentResult:
     """Fit the MLP on (lmd (N, D), canonical target (N, 13), canonical safe (N, 13)); save it."""
     # Adam's squared-gradient averages drift into subnormal floats after a few epochs, and the CPU
     # takes them slowly: measured 1.1 -> 2.8 s an epoch from epoch 7 on (apartment, 3,406 samples,
@@ -100,7 +119,7 @@ def train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray,
         torch.set_flush_denormal(False)
 
 
-def _train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None) -> dict:
+def _train(config: Config, lmd: np.ndarray, target: np.ndarray, safe: np.ndarray, meta: dict | None) -> StudentResult:
     t0 = time.monotonic()
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)

@@ -96,7 +96,7 @@ class MeshEnv:
 
 
 def train_teacher(session, config: train.Config, prefix: str | None = None, resume: bool = False,
-                  show_progress: bool = True) -> dict:
+                  show_progress: bool = True) -> train.TeacherResult:
     """``lmdpgn train teacher``: train through the mesh with a progress bar; SIGTERM and SIGINT
     end the run after the current round with a checkpoint."""
     from tqdm import tqdm

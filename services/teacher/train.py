@@ -45,7 +45,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal, NamedTuple, Protocol
+from typing import ClassVar, Literal, NamedTuple, NotRequired, Protocol, TypedDict
 
 import numpy as np
 
@@ -199,8 +199,30 @@ RESUME_MAY_CHANGE = ("checkpoint_s", "data_dir", "threads")
 CURVE_FIELDS = ("episodes", "transitions", "epsilon", "return_m", "success_rate", "centres", "td_error", "seconds")
 
 
+class TeacherResult(TypedDict):
+    """What a teacher training returns (``lmdpgn train teacher --json`` prints it)."""
+
+    workspace: str
+    episodes: int
+    """episodes trained, all runs of a resumed training together"""
+    transitions: int
+    centres: int
+    """NNQL centres at the end"""
+    train_seconds: float
+    epsilon: float
+    """the exploration rate reached"""
+    model: str
+    """the teacher file, or the checkpoint when the training stopped early"""
+    finished: bool
+    run_dir: str
+    time_s: dict[str, float]
+    """seconds spent per part: sim, embedding, oracle, nnql"""
+    interrupted: NotRequired[bool]
+    """set by the mesh job: a signal stopped it"""
+
+
 def train(config: Config, env: TeacherEnv, resume: bool = False, stop: threading.Event | None = None,
-          progress: Callable[[int, dict], None] | None = None) -> dict:
+          progress: Callable[[int, dict], None] | None = None) -> TeacherResult:
     """Run (or resume) a training; return the summary (the fields of ``--json``).
 
     ``stop``, when set, ends the run after the current round with a checkpoint (the summary then
