@@ -32,7 +32,9 @@ from protocol.limits import (
 
 class ScoreRequest(Message):
     planner: str = Field(description="random | oracle | teacher | student:<name> (any student that answers "
-                                     "student/<name>/{ws}/act, a foreign one included)")
+                                     "student/<name>/{ws}/act, a foreign one included) | ppo:<name> (a PPO "
+                                     "baseline, models/{ws}/ppo-<name>.zip of the evaluator's data folder, run in its "
+                                     "process)")
     episodes: int = Field(100, ge=1, le=MAX_EPISODES, description="test episodes (one reset of the simulator starts them "
                           f"all); also episodes x step_limit is at most {MAX_EVAL_EPISODE_STEPS}")
     seed: int = Field(0, ge=0, le=MAX_SEED, description="seed of the starts (and of the random planner)")
