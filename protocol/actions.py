@@ -5,6 +5,12 @@ narrow places. Index k = 1..12 turns by (k-1)*30 degrees counter-clockwise, rela
 current heading (330 is -30). Every action is the turn followed by a straight move of
 ``STEP_M`` metres. This order makes a rotation of the frame by m*30 degrees a cyclic shift of
 indices 1..12, with index 0 fixed.
+
+Read as subgoals (docs/design.md §13): action k = 1..12 is the point ``STEP_M`` away at bearing
+(k-1)*30 degrees in the robot's frame (``subgoals_m``), theta_o the same distance at a random
+safe bearing of the robot's own choosing. The paper's robot reaches a subgoal by turning on the
+spot and driving straight; a robot of any other make drives there with its own controller, and
+its safe mask says which subgoals its own body reaches without touching anything.
 """
 
 from __future__ import annotations
@@ -89,3 +95,15 @@ def canonical_to_robot_actions(v, phi_deg) -> np.ndarray:
     out = flat.copy()
     out[:, 1:] = np.take_along_axis(flat, src, axis=1)
     return out.reshape(v.shape)
+
+
+def subgoals_m(actions) -> np.ndarray:
+    """float32 (N, 2): the subgoal of each action as (forward, left) metres in the robot's frame;
+    NaN for theta_o, whose bearing the robot draws among its safe ones."""
+    a = np.asarray(actions, dtype=np.int64).reshape(-1)
+    if a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS):
+        raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}, got {a.tolist()}")
+    rad = np.deg2rad((a - 1) * float(TURN_STEP_DEG))
+    out = np.stack([STEP_M * np.cos(rad), STEP_M * np.sin(rad)], axis=1).astype(np.float32)
+    out[a == 0] = np.nan
+    return out.reshape(-1, 2)

@@ -48,6 +48,18 @@ WorkspaceName = Annotated[
 ]
 
 
+RobotName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        description="a robot profile the simulator ships (`lmdpgn sim robots`: paper, wide_diff_drive, small_holonomic, "
+                    "lidar_270, slam_noisy, low_camera): its body, motion and sensors (docs/design.md §13)",
+    ),
+]
+
+
 def _list_as_tuple(v: Any) -> Any:
     # msgpack has one array type: a fixed-length array (a JSON-Schema prefixItems tuple) arrives as
     # a list, and strict mode takes only a tuple for a tuple field; the items stay strict

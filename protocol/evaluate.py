@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from protocol.common import FloatPair, Message, NDArray
+from protocol.common import FloatPair, Message, NDArray, RobotName
 from protocol.limits import (
     MAX_EPISODES,
     MAX_EVAL_EPISODE_STEPS,
@@ -42,6 +42,8 @@ class ScoreRequest(Message):
     fpv_size: int = Field(64, ge=MIN_FPV_SIZE, le=MAX_FPV_SIZE, description="side of the first-person images given to the teacher, pixels "
                                                           "(the size it was trained on: 64, or 224 in the paper profile)")
     trajectories: int = Field(0, ge=0, le=MAX_TRAJECTORIES, description="answer the poses of the first this many episodes")
+    robot: RobotName = Field("paper", description="the robot that runs the episodes (ResetRequest.robot): its body, motion and "
+                             "sensors; the planner is not retrained for it, the oracle plans for its body")
     planner_timeout_s: float | None = Field(
         None, ge=MIN_PLANNER_CALL_TIMEOUT_S, le=PLANNER_CALL_TIMEOUT_S,
         description="seconds the evaluator waits for each answer of a planner on the mesh (one act call) before the score "
@@ -64,5 +66,7 @@ class ScoreReply(Message):
     trajectories: list[NDArray] | None = Field(None, max_length=MAX_TRAJECTORIES, description="float64 (T, 3) per episode, the first "
                                                "ScoreRequest.trajectories episodes: x m, y m, psi deg, world frame, "
                                                "from the start to the last pose")
+    robot: RobotName = Field("paper", description="the robot the episodes ran with")
+    starts_redrawn: int = Field(0, ge=0, description="test starts drawn again because the robot's body did not fit there")
     ignored_replies: int = Field(0, ge=0, description="replies of the planner beyond the first to one of its queries, seen "
                                                       "while the score ran: ignored (the first reply counts) and logged")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from protocol.common import Message, Pose, Value
+from protocol.common import Message, Pose, RobotName, Value
 from protocol.limits import MAX_BATCH, MAX_BEST_ACTION_POSES, POSE_MARGIN_M
 
 _BOUNDS = f"world frame; each within {POSE_MARGIN_M:g} m of the workspace's grid (InfoReply origin and grid shape)"
@@ -12,6 +12,7 @@ _BOUNDS = f"world frame; each within {POSE_MARGIN_M:g} m of the workspace's grid
 
 class DistanceRequest(Message):
     poses: list[Pose] = Field(min_length=1, max_length=MAX_BATCH, description=_BOUNDS)
+    robot: RobotName = Field("paper", description="whose body the shortest paths keep clear (its radius)")
 
 
 class DistanceReply(Message):
@@ -34,6 +35,7 @@ class RewardReply(Message):
 
 class BestActionRequest(Message):
     poses: list[Pose] = Field(min_length=1, max_length=MAX_BEST_ACTION_POSES, description=_BOUNDS)
+    robot: RobotName = Field("paper", description="the body and motion the best action is planned for")
 
 
 class BestActionReply(Message):

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from protocol.actions import NUM_ACTIONS
-from protocol.common import FloatPair, FloatQuad, Image, Message, NDArray, Pose, Value
+from protocol.common import FloatPair, FloatQuad, Image, Message, NDArray, Pose, RobotName, Value
 from protocol.limits import (
     MAX_BATCH,
     MAX_EPISODES,
@@ -33,6 +33,27 @@ class InfoRequest(Message):
     include_grid: bool = Field(True, description="send the occupancy grid (uint8 H x W) too")
 
 
+class RobotInfo(Value):
+    """One robot profile the simulator ships (services/sim/robots/*.yaml, docs/design.md §13)."""
+
+    name: RobotName
+    radius_m: float = Field(description="the body's disk, metres: its bumper")
+    motion: Literal["turn_then_move", "holonomic", "diff_drive"] = Field(
+        description="how it reaches a subgoal: turn on the spot then 0.5 m straight (the paper's); straight without turning, "
+                    "tick_m per tick; or a differential drive at rate_hz under max_v_mps and max_omega_radps")
+    tick_m: float
+    rate_hz: float
+    max_v_mps: float
+    max_omega_radps: float
+    camera_height_m: float = Field(description="first-person camera above the floor, metres")
+    camera_hfov_deg: float = Field(description="its horizontal field of view, degrees")
+    local_map_fov_deg: float = Field(description="the local-map sensor's field of view, centred on the heading, degrees")
+    local_map_range_m: float = Field(description="its range, metres: farther pixels are unknown")
+    local_map_resolution_m: float | None = Field(description="metres per pixel of its maps; null: 2.5 m over the asked size")
+    local_map_size: int | None = Field(description="pixels per side of its maps; null: ObserveSpec.local_map_size")
+    slam_noise: bool = Field(description="its local maps carry the SLAM noise model at every step")
+
+
 class InfoReply(Message):
     workspace: str
     kind: Literal["builtin", "map"]
@@ -49,6 +70,7 @@ class InfoReply(Message):
     eval_step_limit: int = Field(description="steps per evaluation episode (50)")
     train_step_limit: int = Field(description="steps per teacher training episode (4)")
     local_map_radius_m: float
+    robots: list[RobotInfo] = Field(default_factory=list, description="the robot profiles a reset may name (ResetRequest.robot)")
 
 
 class ObserveSpec(Value):
@@ -57,7 +79,9 @@ class ObserveSpec(Value):
     fpv: bool = Field(True, description="first-person image")
     fpv_size: int = Field(64, ge=16, le=224, description="first-person image side, pixels")
     local_map: bool = Field(True, description="egocentric local map")
-    local_map_size: int = Field(51, ge=11, le=255, description="local map side, pixels (51 = 0.1 m per pixel)")
+    local_map_size: int = Field(51, ge=11, le=255, description="local map side, pixels (51 = 0.1 m per pixel over the 2.5 m "
+                                "disk); a robot whose sensor has its own size and resolution (lidar_270: 101 at 0.05 m) "
+                                "renders that instead")
     noise: bool = Field(False, description="lighting and pixel noise on images, SLAM error on local maps")
     image_format: Literal["raw", "png"] = Field("raw", description="raw arrays (fast) or PNG")
 
@@ -78,6 +102,10 @@ class ResetRequest(Message):
                             description="namespaces the episode ids, so that clients using the same seed do not replace "
                                         "each other's episodes")
     first: int = Field(0, ge=0, le=2**31 - 1, description="index k of the first episode started (its id and its generator)")
+    robot: RobotName = Field("paper", description="the robot of these episodes: its body collides and moves them, its sensors "
+                             "render their observations (a step's episodes must share one robot). A drawn start where its body "
+                             "does not fit, or from which its body cannot reach the goal, is drawn again from the episode's "
+                             "own generator (Observations.starts_redrawn); paper: none ever is")
 
     @model_validator(mode="after")
     def _starts_match(self) -> "ResetRequest":
@@ -105,6 +133,8 @@ class Observations(Message):
     states: list[EpisodeState]
     fpv: Image | None = Field(None, description="raw: uint8 (N, S, S, 3); png: only when N == 1")
     local_map: Image | None = Field(None, description="raw: uint8 (N, S, S, 3); png: only when N == 1")
+    starts_redrawn: int = Field(0, ge=0, description="a reset's drawn starts that did not fit the robot's body (or could not "
+                                "reach the goal with it) and were drawn again; 0 after a step")
 
 
 class StepRequest(Message):
@@ -128,7 +158,8 @@ class RenderRequest(Message):
     poses: NDArray = Field(description=f"float64 (N, 3): x m, y m, psi deg, world frame; N <= {MAX_BATCH}, and N x side^2 x 3 "
                                        f"bytes of each kind of image asked for is at most {MAX_IMAGE_BATCH_BYTES}")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds the noise when observe.noise")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="seeds the noise when observe.noise (and the robot's SLAM noise)")
+    robot: RobotName = Field("paper", description="whose sensors render and whose body the safe mask is of")
 
     @model_validator(mode="after")
     def _poses_shape(self) -> "RenderRequest":
@@ -141,7 +172,7 @@ class RenderRequest(Message):
 class RenderReply(Message):
     fpv: Image | None = None
     local_map: Image | None = None
-    safe: NDArray = Field(description="bool (N, 13): safe mask at each pose, robot frame")
+    safe: NDArray = Field(description="bool (N, 13): safe mask at each pose, robot frame, of the request's robot")
 
 
 class PoseUpdate(Message):

@@ -62,3 +62,7 @@ class StudentActReply(Message):
     probs: NDArray | None = Field(None, description="float32 (N, 13) the model's action probabilities renormalised over "
                                                     "the safe actions (each row sums to 1, 0 where unsafe), robot frame, "
                                                     "at temperature 1: the p of the draw")
+    subgoals: NDArray | None = Field(None, description="float32 (N, 2): where each chosen action sends the robot, (forward, left) "
+                                     "metres in its frame at the map's pose: 0.5 m at bearing (k-1)*30 degrees for action k "
+                                     "(protocol/actions.py subgoals_m); NaN for theta_o (0), whose bearing the robot draws among "
+                                     "its safe ones. A robot of any make drives there with its own controller")

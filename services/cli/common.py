@@ -50,6 +50,16 @@ def floats(text: str, n: int, usage: str) -> tuple[float, ...]:
     return values
 
 
+def robot_name(text: str) -> str:
+    """A shipped robot profile's name (``lmdpgn sim robots``)."""
+    from services.sim.robot import robot_names
+
+    names = robot_names()
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a shipped robot profile: {', '.join(names)} (`lmdpgn sim robots`)")
+    return text
+
+
 def planner_name(text: str) -> str:
     from protocol.keys import check_param
 

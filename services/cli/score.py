@@ -19,6 +19,7 @@ from services.cli.common import (
     mesh_session,
     planner_name,
     print_result,
+    robot_name,
 )
 
 
@@ -27,14 +28,16 @@ def run_eval(a):
     (the same episodes either way); ``--json`` prints the fields of ``episodes.JSON_FIELDS``."""
     from protocol import keys
     from protocol.evaluate import ScoreRequest
-    from services.evaluate.episodes import JSON_FIELDS, PlannerFailed, evaluate, make_planner
+    from protocol.sim import InfoRequest
+    from services.evaluate.episodes import JSON_FIELDS, PlannerFailed, evaluate, fit_robot, make_planner
     from services.mesh.runtime import alive, ask
 
     if a.episodes * a.step_limit > MAX_EVAL_EPISODE_STEPS:
         raise UsageError(f"--episodes x --step-limit = {a.episodes} x {a.step_limit} is over the {MAX_EVAL_EPISODE_STEPS} "
                          "episode-steps one evaluation may take; ask for fewer episodes or steps")
     try:
-        req = ScoreRequest(planner=a.planner, episodes=a.episodes, seed=a.seed, step_limit=a.step_limit, fpv_size=a.fpv_size)
+        req = ScoreRequest(planner=a.planner, episodes=a.episodes, seed=a.seed, step_limit=a.step_limit, fpv_size=a.fpv_size,
+                           robot=a.robot)
     except ValueError as exc:
         raise UsageError(f"eval: {' '.join(str(exc).split())}") from None
     prefix = mesh_config(a).prefix
@@ -55,20 +58,24 @@ def run_eval(a):
             check_served(session, prefix, a.workspace)
             try:
                 planner = make_planner(a.planner, session, a.workspace, prefix, seed=a.seed, fpv_size=a.fpv_size,
-                                       data_dir=a.data_dir)
-            except ValueError as exc:  # a ppo:NAME whose model is not in --data-dir
+                                       data_dir=a.data_dir, robot=a.robot)
+                if a.robot != "paper":
+                    fit_robot(planner, ask(session, keys.SIM_INFO, InfoRequest(include_grid=False), timeout=10.0, prefix=prefix,
+                                           workspace=a.workspace), a.robot)
+            except ValueError as exc:  # a ppo:NAME whose model is not in --data-dir, a robot the simulator lacks
                 raise UsageError(str(exc)) from None
             with tqdm(total=a.step_limit, desc=f"{a.planner} on {a.workspace}", unit="step", disable=a.json or None, leave=False) as bar:
                 try:
                     s, _records = evaluate(session, a.workspace, planner, a.episodes, a.seed, a.step_limit, prefix,
-                                           progress=bar.update, planner_backoff=None)
+                                           progress=bar.update, planner_backoff=None, robot=a.robot)
                 except PlannerFailed as exc:
                     print(f"lmdpgn: {exc}", file=sys.stderr)
                     return 1
             s["picture"] = None
     s = {k: s[k] for k in JSON_FIELDS}
     lo, hi = s["success_ci95"]
-    return print_result(a, s, f"{s['workspace']:<14} {s['planner']:<8} success {100 * s['success_rate']:5.1f}% "
+    robot = "" if a.robot == "paper" else f" robot {a.robot}"
+    return print_result(a, s, f"{s['workspace']:<14} {s['planner']:<8}{robot} success {100 * s['success_rate']:5.1f}% "
                    f"[{100 * lo:.1f}, {100 * hi:.1f}]  SPL {s['spl']:.3f}  final {s['mean_final_distance_m']:.2f} m  "
                    f"collisions/ep {s['collisions_per_episode']:.2f}  ({s['episodes']} episodes, seed {a.seed})"
                    + (f"\n  picture: {s['picture']}" if s["picture"] else ""))
@@ -90,6 +97,9 @@ def add(sub) -> None:
     s.add_argument("--fpv-size", type=int_range(MIN_FPV_SIZE, MAX_FPV_SIZE), default=64,
                    help=f"teacher: side of its first-person images, pixels (default 64, {MIN_FPV_SIZE}..{MAX_FPV_SIZE}; 224 in "
                         "the paper profile)")
+    s.add_argument("--robot", type=robot_name, default="paper",
+                   help="the robot profile that runs the episodes (`lmdpgn sim robots`; default paper): its body, motion and "
+                        "sensors; the planner is not retrained, the oracle plans for its body")
     s.add_argument("--in-process", action="store_true", help="score here even when an evaluator (alive/evaluate/*) is up")
     add_data_dir(s, "ppo:NAME scored in process: the folder of models/{ws}/ppo-NAME.zip (an evaluator on the mesh reads "
                     "its own; default data)")

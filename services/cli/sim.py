@@ -1,4 +1,4 @@
-"""``lmdpgn sim list`` and ``sim show``: the workspaces, and a picture of one."""
+"""``lmdpgn sim list``, ``sim robots`` and ``sim show``: the workspaces, the robot profiles, and a picture of one."""
 
 from __future__ import annotations
 
@@ -11,6 +11,12 @@ def run_sim(a):
     if a.sim_cmd == "list":
         for name, kind in list_workspaces():
             print(f"{name}\t{kind}")
+        return 0
+    if a.sim_cmd == "robots":
+        from services.sim.robot import load_robot, robot_names
+
+        for name in robot_names():
+            print(f"{name}\t{load_robot(name).summary()}")
         return 0
     from services.sim import show
 
@@ -32,6 +38,7 @@ def add(sub) -> None:
     s = sub.add_parser("sim", help="simulator tools")
     simsub = s.add_subparsers(dest="sim_cmd", required=True)
     simsub.add_parser("list", help="built-in and shipped workspaces: name TAB builtin|map")
+    simsub.add_parser("robots", help="shipped robot profiles (services/sim/robots): name TAB body, motion, camera, local map")
     t = simsub.add_parser("show", help="a picture: map, first-person view and local map side by side")
     t.add_argument("--workspace", required=True, help="a workspace name (`lmdpgn sim list`) or a workspace YAML file")
     t.add_argument("--pose", help="x,y,psi in metres, metres, degrees, world frame; the robot must fit there "

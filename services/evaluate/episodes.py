@@ -144,8 +144,11 @@ class OraclePlanner:
         """where it answers, without the prefix"""
         return keys.ORACLE_BEST_ACTION.template.format(workspace=self.workspace)
 
+    robot: str = "paper"
+    """the robot profile it plans for (ScoreRequest.robot)"""
+
     def act(self, states, obs, index):
-        req = BestActionRequest(poses=[s.pose for s in states])
+        req = BestActionRequest(poses=[s.pose for s in states], robot=self.robot)
         return ask_planner(self, keys.ORACLE_BEST_ACTION, req, states, workspace=self.workspace).actions
 
 
@@ -250,7 +253,7 @@ PLANNERS = "random, oracle, teacher, student:NAME or ppo:NAME"
 
 
 def make_planner(text: str, session, workspace: str, prefix: str | None = None, seed: int = 0, fpv_size: int = 64,
-                 timeout: float = 60.0, data_dir: str = "data") -> Planner:
+                 timeout: float = 60.0, data_dir: str = "data", robot: str = "paper") -> Planner:
     """The planner a name stands for: ``random`` (seeded by ``seed``), ``oracle``, ``teacher`` (first-person
     images of ``fpv_size`` pixels), ``student:NAME`` (any student on the mesh) or ``ppo:NAME`` (a PPO
     model in ``data_dir``, run here). ValueError for any other, or for a PPO model that is not there."""
@@ -261,7 +264,7 @@ def make_planner(text: str, session, workspace: str, prefix: str | None = None, 
     if text == "random":
         return RandomPlanner(seed=seed)
     if text == "oracle":
-        return OraclePlanner(session, workspace, prefix, timeout=timeout)
+        return OraclePlanner(session, workspace, prefix, timeout=timeout, robot=robot)
     if text == "teacher":
         return TeacherPlanner(session, workspace, prefix, fpv_size=fpv_size, timeout=timeout)
     if text.startswith("student:"):
@@ -269,6 +272,20 @@ def make_planner(text: str, session, workspace: str, prefix: str | None = None, 
         keys.check_param("student name", name)
         return StudentPlanner(session, workspace, name, prefix, timeout=timeout)
     raise ValueError(f"planner {text!r} is not one of {PLANNERS}")
+
+
+def fit_robot(planner: Planner, info, robot: str) -> None:
+    """Check that the simulator (its ``InfoReply``) ships ``robot`` (ValueError, one sentence, if
+    not) and size the planner's local maps by the robot's sensor where it fixes their size, so
+    that batches stay under ``MAX_BATCH_BYTES`` (the simulator renders the sensor's size anyway)."""
+    if robot == "paper":
+        return
+    robots = {r.name: r for r in info.robots}
+    if robot not in robots:
+        raise ValueError(f"robot {robot!r} is not one the simulator of {info.workspace!r} ships: {', '.join(sorted(robots)) or 'paper'}")
+    size = robots[robot].local_map_size
+    if size and planner.observe.local_map:
+        planner.observe = planner.observe.model_copy(update={"local_map_size": size})
 
 
 class PlannerFailed(RuntimeError):
@@ -333,10 +350,10 @@ def _subset(obs: Observations, index: list[int]) -> Observations:
 
 
 def distances(session, workspace: str, poses: list[Pose], prefix: str | None = None,
-              backoff: tuple[float, ...] | None = None, seen: set[str] | None = None) -> list[float | None]:
-    """Geodesic metres to the goal (None where unreachable), waiting for a lost oracle (``seen``:
-    services/mesh/retry.py)."""
-    return retrying(lambda: ask(session, keys.ORACLE_DISTANCE, DistanceRequest(poses=poses), timeout=30.0, prefix=prefix,
+              backoff: tuple[float, ...] | None = None, seen: set[str] | None = None, robot: str = "paper") -> list[float | None]:
+    """Geodesic metres to the goal (None where unreachable) for the robot's body, waiting for a
+    lost oracle (``seen``: services/mesh/retry.py)."""
+    return retrying(lambda: ask(session, keys.ORACLE_DISTANCE, DistanceRequest(poses=poses, robot=robot), timeout=30.0, prefix=prefix,
                                 workspace=workspace).distances_m, service_label("oracle", workspace), seen=seen, backoff=backoff)
 
 
@@ -355,13 +372,13 @@ def batch_size(observe: ObserveSpec, batch: int | None = None) -> int:
 
 
 def _start_batches(sim: SpreadEpisodes, planner: Planner, episodes: int, seed: int, step_limit: int,
-                   batch: int) -> list[Observations]:
+                   batch: int, robot: str = "paper") -> list[Observations]:
     """The first observations, one ``Observations`` per batch of episodes in episode order. When
     one batch holds them all the reset renders the images; else the reset renders none and each
     batch's images come from ``sim/{ws}/render`` at its start poses (the same renderer, noise off)."""
     one = episodes <= batch
     obs = sim.reset(ResetRequest(count=episodes, seed=seed, step_limit=step_limit, observe=planner.observe if one else NO_IMAGES,
-                                 tag=_tag(planner.name)))
+                                 tag=_tag(planner.name), robot=robot))
     if one:
         return [obs]
     out = []
@@ -371,15 +388,17 @@ def _start_batches(sim: SpreadEpisodes, planner: Planner, episodes: int, seed: i
         fpv = local_map = None
         if needs_images:
             poses = np.array([[s.pose.x, s.pose.y, s.pose.psi] for s in states], dtype=np.float64)
-            r = sim.render(RenderRequest(poses=NDArray.of(poses), observe=planner.observe))
+            r = sim.render(RenderRequest(poses=NDArray.of(poses), observe=planner.observe, robot=robot))
             fpv, local_map = r.fpv, r.local_map
-        out.append(Observations(workspace=obs.workspace, states=states, fpv=fpv, local_map=local_map))
+        out.append(Observations(workspace=obs.workspace, states=states, fpv=fpv, local_map=local_map,
+                                starts_redrawn=obs.starts_redrawn if lo == 0 else 0))
     return out
 
 
 def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
                  prefix: str | None = None, progress=None, batch: int | None = None,
-                 planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None) -> list[dict]:
+                 planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None,
+                 robot: str = "paper", stats: dict | None = None) -> list[dict]:
     """Run ``episodes`` test episodes, stepped in batches of ``batch_size(planner.observe, batch)``;
     return one record per episode in episode order (see metrics.py).
 
@@ -388,13 +407,16 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
     so that the records equal an undisturbed run's. A planner that does not answer is waited for
     with ``planner_backoff`` (none by default: the evaluator scores what answers), then raises
     ``PlannerFailed``; a simulator or oracle lost through the whole back-off raises ``ServiceLost``.
+    ``robot`` runs the episodes (ResetRequest.robot); ``stats`` gets ``starts_redrawn``.
     """
     size = batch_size(planner.observe, batch)
     seen: set[str] = set()
     sim = SpreadEpisodes(session, workspace, prefix, timeout=60.0, backoff=backoff, seen=seen)
-    batches = _start_batches(sim, planner, episodes, seed, step_limit, size)
+    batches = _start_batches(sim, planner, episodes, seed, step_limit, size, robot)
+    if stats is not None:
+        stats["starts_redrawn"] = sum(b.starts_redrawn for b in batches)
     starts = [s.pose for b in batches for s in b.states]
-    shortest = distances(session, workspace, starts, prefix, backoff, seen)
+    shortest = distances(session, workspace, starts, prefix, backoff, seen, robot)
     final: dict[str, EpisodeState] = {}
     trajectories = {s.episode: [s.pose] for b in batches for s in b.states}
     for t in range(step_limit):
@@ -429,7 +451,7 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
         for s in obs.states:
             final[s.episode] = s
     ordered = [final[e] for e in trajectories]
-    end_d = distances(session, workspace, [s.pose for s in ordered], prefix, backoff, seen)
+    end_d = distances(session, workspace, [s.pose for s in ordered], prefix, backoff, seen, robot)
     records = []
     for s, l_m, d_m in zip(ordered, shortest, end_d):
         records.append({
@@ -443,10 +465,13 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
 
 def evaluate(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
              prefix: str | None = None, progress=None, batch: int | None = None,
-             planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None) -> tuple[dict, list[dict]]:
+             planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None,
+             robot: str = "paper") -> tuple[dict, list[dict]]:
     """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records (waiting
     for lost services as ``run_episodes`` says)."""
+    stats: dict = {}
     records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress, batch,
-                           planner_backoff, backoff)
-    summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit}
+                           planner_backoff, backoff, robot, stats)
+    summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit,
+               "robot": robot, "starts_redrawn": stats.get("starts_redrawn", 0)}
     return summary, records

@@ -38,7 +38,7 @@ from protocol import keys, limits
 from protocol.common import NDArray
 from protocol.evaluate import ScoreReply, ScoreRequest
 from protocol.sim import InfoRequest
-from services.evaluate.episodes import PlannerFailed, evaluate, make_planner
+from services.evaluate.episodes import PlannerFailed, evaluate, fit_robot, make_planner
 from services.evaluate.pictures import MapView, Panel, draw_panels, episode_title
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, alive, ask, wait_for_signal
@@ -75,7 +75,8 @@ class Evaluator:
             raise ServiceError("bad_request", f"episodes x step_limit = {req.episodes} x {req.step_limit} = {cost} is over the "
                                f"limit of {MAX_EPISODE_STEPS} episode-steps per request; ask for fewer episodes or steps")
 
-    def _map(self, workspace: str) -> MapView:
+    def _map(self, workspace: str):
+        """(MapView, InfoReply) of the workspace, from its simulator."""
         try:
             info = ask(self.session, keys.SIM_INFO, InfoRequest(include_grid=True), timeout=10.0, prefix=self.prefix,
                        workspace=workspace)
@@ -91,21 +92,26 @@ class Evaluator:
         except RemoteError as exc:
             code = "not_found" if exc.code.value == "not_found" else "not_ready"
             raise ServiceError(code, f"simulator: {exc.error.message}") from None
-        return MapView.from_info(info)
+        return MapView.from_info(info), info
 
     def score(self, req: ScoreRequest, workspace: str) -> ScoreReply:
         self.check(req)
         deadline = min(self.planner_timeout_s, req.planner_timeout_s or self.planner_timeout_s)
         try:
             planner = make_planner(req.planner, self.session, workspace, self.prefix, seed=req.seed, fpv_size=req.fpv_size,
-                                   timeout=deadline, data_dir=str(self.data_dir))
+                                   timeout=deadline, data_dir=str(self.data_dir), robot=req.robot)
         except ValueError as exc:
             raise ServiceError("bad_request", str(exc), "planner") from None
-        view = self._map(workspace)
+        view, info = self._map(workspace)
+        try:
+            fit_robot(planner, info, req.robot)
+        except ValueError as exc:
+            raise ServiceError("bad_request", str(exc), "robot") from None
         log.info("scoring %s on %s: %d episodes, seed %d, %d steps", req.planner, workspace, req.episodes, req.seed,
                  req.step_limit)
         try:
-            summary, records = evaluate(self.session, workspace, planner, req.episodes, req.seed, req.step_limit, self.prefix)
+            summary, records = evaluate(self.session, workspace, planner, req.episodes, req.seed, req.step_limit, self.prefix,
+                                        robot=req.robot)
         except PlannerFailed as exc:
             raise ServiceError(exc.code, str(exc)) from None
         except NoReply as exc:
@@ -121,7 +127,8 @@ class Evaluator:
         if ignored:
             log.warning("%s on %s: %d replies after the first to one query were ignored", req.planner, workspace, ignored)
         return ScoreReply(**{k: summary[k] for k in ("workspace", "planner", "episodes", "success_rate", "success_ci95", "spl",
-                                                     "mean_final_distance_m", "collisions_per_episode", "seed")},
+                                                     "mean_final_distance_m", "collisions_per_episode", "seed", "robot",
+                                                     "starts_redrawn")},
                           picture=self._picture(view, req, workspace, records),
                           trajectories=[NDArray.of(np.asarray(r["trajectory"], dtype=np.float64))
                                         for r in records[:req.trajectories]] or None, ignored_replies=ignored)
@@ -130,11 +137,13 @@ class Evaluator:
         """Draw the first episodes; a picture that cannot be written is logged, not an error (the
         scores are the answer)."""
         slug = re.sub(r"[^A-Za-z0-9_.-]", "_", req.planner)
-        path = self.data_dir / "eval" / workspace / f"{slug}__seed{req.seed}__n{req.episodes}__steps{req.step_limit}.png"
+        robot = "" if req.robot == "paper" else f"__{req.robot}"
+        path = self.data_dir / "eval" / workspace / f"{slug}{robot}__seed{req.seed}__n{req.episodes}__steps{req.step_limit}.png"
         panels = [Panel(np.asarray(r["trajectory"]), episode_title(f"{req.planner}, episode {i}", r))
                   for i, r in enumerate(records[:PICTURE_EPISODES])]
         try:
-            draw_panels(path, view, [panels], title=f"{req.planner} on {workspace}, seed {req.seed}")
+            on = f"{workspace}, robot {req.robot}" if robot else workspace
+            draw_panels(path, view, [panels], title=f"{req.planner} on {on}, seed {req.seed}")
         except (OSError, ValueError) as exc:
             log.warning("could not draw %s: %s", path, exc)
             return None

@@ -56,7 +56,9 @@ import math
 import numpy as np
 
 from protocol.actions import NUM_ACTIONS, STEP_M
+from services.core import body as bodies
 from services.core import geodesic, motion
+from services.core.body import PAPER, Body
 from services.core.geodesic import StartSampler
 from services.core.grid import Workspace
 
@@ -86,8 +88,11 @@ def reward(ws: Workspace, field: np.ndarray, before, after) -> np.ndarray:
         return distances(ws, field, before) - distances(ws, field, after)
 
 
-def _ends(poses: np.ndarray, turns_deg: np.ndarray) -> np.ndarray:
-    """Poses (N, K, 3) after a full 0.5 m move from poses (N, 3) with turns (K,) degrees."""
+def _ends(poses: np.ndarray, turns_deg: np.ndarray, body: Body = PAPER) -> np.ndarray:
+    """Poses (N, K, 3) after a full 0.5 m move from poses (N, 3) with turns (K,) degrees (the
+    end of the body's unobstructed path to that subgoal)."""
+    if not body.is_paper:
+        return bodies.ends(body, poses, turns_deg)
     head = poses[:, 2, None] + turns_deg[None, :]
     rad = np.deg2rad(head)
     out = np.empty(head.shape + (3,))
@@ -97,7 +102,7 @@ def _ends(poses: np.ndarray, turns_deg: np.ndarray) -> np.ndarray:
     return out
 
 
-def action_scores(ws: Workspace, field: np.ndarray, poses) -> tuple[np.ndarray, np.ndarray]:
+def action_scores(ws: Workspace, field: np.ndarray, poses, body: Body = PAPER) -> tuple[np.ndarray, np.ndarray]:
     """Scores (N, 13), lower is better (inf = unsafe; column 0 is theta_o), and safe (N, 13).
 
     Tier 1 scores are ``end distance``, tier 2 ``1e4 + distance``, tier 3 ``2e4 + distance``
@@ -107,11 +112,11 @@ def action_scores(ws: Workspace, field: np.ndarray, poses) -> tuple[np.ndarray, 
     p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     gx, gy = float(ws.goal[0]), float(ws.goal[1])
-    safe = motion.safe_mask(ws, p)
-    ends1 = _ends(p, motion.FIXED_TURNS_DEG)  # (N, 12, 3)
+    safe = bodies.safe_mask(ws, body, p)
+    ends1 = _ends(p, motion.FIXED_TURNS_DEG, body)  # (N, 12, 3)
     e1 = np.hypot(ends1[..., 0] - gx, ends1[..., 1] - gy)
-    ends2 = _ends(ends1.reshape(-1, 3), motion.FIXED_TURNS_DEG).reshape(n, 12, 12, 3)
-    safe2 = motion.safe_mask(ws, ends1.reshape(-1, 3))[:, 1:].reshape(n, 12, 12)
+    ends2 = _ends(ends1.reshape(-1, 3), motion.FIXED_TURNS_DEG, body).reshape(n, 12, 12, 3)
+    safe2 = bodies.safe_mask(ws, body, ends1.reshape(-1, 3))[:, 1:].reshape(n, 12, 12)
     d2 = geodesic.geodesic_distance(ws, field, ends2.reshape(-1, 3)).reshape(n, 12, 12)
     e2 = np.hypot(ends2[..., 0] - gx, ends2[..., 1] - gy)
     d1 = geodesic.geodesic_distance(ws, field, ends1.reshape(-1, 3)).reshape(n, 12)
@@ -130,8 +135,8 @@ def action_scores(ws: Workspace, field: np.ndarray, poses) -> tuple[np.ndarray, 
     best_fixed = scores[:, 1:].min(axis=1)
     near = np.flatnonzero(safe[:, 0] & (d0 <= LAST_METRE_M) & (best_fixed >= 2 * _TIER))
     if near.size:
-        fine_ok = motion.fine_safe(ws, p[near])
-        ends_f = _ends(p[near], motion.FINE_TURNS_DEG)
+        fine_ok = bodies.fine_safe(ws, body, p[near])
+        ends_f = _ends(p[near], motion.FINE_TURNS_DEG, body)
         ef = np.hypot(ends_f[..., 0] - gx, ends_f[..., 1] - gy)
         hits = (fine_ok & (ef <= motion.SUCCESS_RADIUS_M)).any(axis=1)
         scores[near[hits], 0] = -1.0
@@ -139,7 +144,7 @@ def action_scores(ws: Workspace, field: np.ndarray, poses) -> tuple[np.ndarray, 
 
 
 def escape_action(ws: Workspace, field: np.ndarray, pose, target_m: float,
-                  budget: int = ESCAPE_BUDGET, batch: int = 32) -> int | None:
+                  budget: int = ESCAPE_BUDGET, batch: int = 32, body: Body = PAPER) -> int | None:
     """First action of the fewest-step plan of safe fixed actions that reaches the goal or a
     pose with geodesic distance <= ``target_m``; None when ``budget`` expansions find none.
 
@@ -159,8 +164,8 @@ def escape_action(ws: Workspace, field: np.ndarray, pose, target_m: float,
         take = [heapq.heappop(heap)[1] for _ in range(min(batch, len(heap)))]
         expanded += len(take)
         parents = np.stack([poses[i] for i in take])
-        safe = motion.safe_mask(ws, parents)[:, 1:]
-        ends = _ends(parents, motion.FIXED_TURNS_DEG)
+        safe = bodies.safe_mask(ws, body, parents)[:, 1:]
+        ends = _ends(parents, motion.FIXED_TURNS_DEG, body)
         d = geodesic.geodesic_distance(ws, field, ends.reshape(-1, 3)).reshape(ends.shape[:2])
         e = np.hypot(ends[..., 0] - gx, ends[..., 1] - gy)
         kx = np.round(ends[..., 0] / 0.05).astype(np.int64)
@@ -186,13 +191,13 @@ def escape_action(ws: Workspace, field: np.ndarray, pose, target_m: float,
     return None
 
 
-def best_actions(ws: Workspace, field: np.ndarray, poses, rng: np.random.Generator) -> np.ndarray:
+def best_actions(ws: Workspace, field: np.ndarray, poses, rng: np.random.Generator, body: Body = PAPER) -> np.ndarray:
     """The oracle's action (N,) int for each pose (N, 3); see the module docstring.
 
     A pose where nothing is safe gets theta_o (the simulator then turns it randomly in place).
     """
     p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    scores, _ = action_scores(ws, field, p)
+    scores, _ = action_scores(ws, field, p, body)
     d0 = distances(ws, field, p)
     n = scores.shape[0]
     out = np.zeros(n, dtype=np.int64)
@@ -203,7 +208,7 @@ def best_actions(ws: Workspace, field: np.ndarray, poses, rng: np.random.Generat
             continue  # nothing safe: theta_o
         cramped = np.isfinite(row[1:]).sum() <= CRAMPED_SAFE
         if 2 * _TIER <= m < 3 * _TIER and (cramped or m - 2 * _TIER > d0[i] - STALL_M):
-            act = escape_action(ws, field, p[i], ESCAPE_M * math.floor(d0[i] / ESCAPE_M - 1.0))
+            act = escape_action(ws, field, p[i], ESCAPE_M * math.floor(d0[i] / ESCAPE_M - 1.0), body=body)
             if act is not None:
                 out[i] = act
                 continue
@@ -227,7 +232,7 @@ def sample_starts(ws: Workspace, field: np.ndarray, n: int, rng: np.random.Gener
 
 
 def rollout(ws: Workspace, field: np.ndarray, starts, rng: np.random.Generator,
-            step_limit: int = 50) -> dict:
+            step_limit: int = 50, body: Body = PAPER) -> dict:
     """Run the oracle from each start (N, 3) for up to ``step_limit`` steps (vectorised).
 
     Returns arrays: success (N,) bool, steps (N,), path_length_m (N,), collisions (N,),
@@ -245,8 +250,8 @@ def rollout(ws: Workspace, field: np.ndarray, starts, rng: np.random.Generator,
         live = np.flatnonzero(~done)
         if live.size == 0:
             break
-        act = best_actions(ws, field, pose[live], rng)
-        new, hit = motion.apply_actions(ws, pose[live], act, rng)
+        act = best_actions(ws, field, pose[live], rng, body)
+        new, hit = bodies.apply_actions(ws, body, pose[live], act, rng)
         length[live] += np.hypot(new[:, 0] - pose[live, 0], new[:, 1] - pose[live, 1])
         pose[live] = new
         steps[live] += 1

@@ -1,7 +1,8 @@
 """The oracle on the mesh (training and evaluation only): distances, rewards, best actions.
 
 It serves every workspace: on the first request for a workspace it asks the simulator for the
-grid and goal (``sim/{ws}/info``) and computes the Dijkstra field once. Wiring only: the logic
+grid, goal and robot profiles (``sim/{ws}/info``) and computes the Dijkstra field once (once per
+body radius for other robots: the oracle plans for the body that runs the episode). Wiring only: the logic
 is services/core/geodesic.py and services/oracle/planner.py.
 """
 
@@ -24,6 +25,7 @@ from protocol.oracle import (
 )
 from protocol.sim import InfoRequest
 from services.core import geodesic
+from services.core.body import PAPER, Body, of_info
 from services.core.grid import Workspace, first_outside, from_info
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import (
@@ -71,6 +73,8 @@ class Oracle:
         self.prefix = prefix
         self.cache_dir = cache_dir
         self.known: dict[str, tuple[Workspace, np.ndarray]] = {}
+        self.robots: dict[str, dict[str, Body]] = {}
+        """per workspace: the bodies of the simulator's robot profiles (InfoReply.robots)"""
         self._learning: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
         """guards ``_learning`` alone: held for a dictionary look-up, never across a wait"""
@@ -97,6 +101,7 @@ class Oracle:
                 raise ServiceError("not_found", f"simulator: {exc.error.message}") from None
             ws = from_info(info)
             field = geodesic.distance_field(ws, cache_dir=self.cache_dir)
+            self.robots[workspace] = {r.name: of_info(r) for r in info.robots}
             self.known[workspace] = (ws, field)
             self.on_new_workspace(workspace)
             log.info("oracle ready for %s", workspace)
@@ -107,8 +112,21 @@ class Oracle:
         with self._guard:
             self._learning.pop(workspace, None)
 
+    def _body(self, workspace: str, ws: Workspace, field: np.ndarray, robot: str) -> tuple[Body, np.ndarray]:
+        """The body of robot profile ``robot`` and its distance field, or bad_request naming ``robot``."""
+        if robot == "paper":
+            return PAPER, field
+        body = self.robots.get(workspace, {}).get(robot)
+        if body is None:
+            names = ", ".join(sorted(self.robots.get(workspace, {}))) or "paper"
+            raise ServiceError("bad_request", f"robot {robot!r} is not one the simulator of {workspace!r} ships: {names}", "robot")
+        if body.radius_m == PAPER.radius_m:
+            return body, field
+        return body, geodesic.distance_field(ws, cache_dir=self.cache_dir, radius_m=body.radius_m)
+
     def distance(self, req: DistanceRequest, workspace: str) -> DistanceReply:
         ws, field = self._get(workspace)
+        _, field = self._body(workspace, ws, field, req.robot)
         return DistanceReply(distances_m=_opt(planner.distances(ws, field, _poses(ws, req.poses, "poses"))))
 
     def reward(self, req: RewardRequest, workspace: str) -> RewardReply:
@@ -121,10 +139,11 @@ class Oracle:
 
     def best_action(self, req: BestActionRequest, workspace: str) -> BestActionReply:
         ws, field = self._get(workspace)
+        body, field = self._body(workspace, ws, field, req.robot)
         p = _poses(ws, req.poses, "poses")
         # seeded by the poses, so the same question gets the same answer
         rng = np.random.default_rng(np.frombuffer(np.round(p, 6).tobytes(), dtype=np.uint32))
-        acts = planner.best_actions(ws, field, p, rng)
+        acts = planner.best_actions(ws, field, p, rng, body)
         return BestActionReply(actions=[int(a) for a in acts], distances_m=_opt(planner.distances(ws, field, p)))
 
 

@@ -18,6 +18,11 @@ Spec sheet
   same actions, whatever ``n`` is and whatever other episodes do in the same batch.
 - Paths: ``path_length_m`` is the distance the centre travelled (turns add nothing); it is
   ``p`` in SPL, and ``start_distance_m`` (the geodesic at the start) is ``l``.
+- Robots: a reset names a ``Body`` (services/core/body.py; the paper's by default): its disk
+  and motion move every step of these episodes, and ``l`` is the geodesic for its radius. Starts
+  are drawn for the paper's robot; one where another body does not fit, or cannot reach the
+  goal, is drawn again from the episode's own generator (at most ``MAX_REDRAWS`` times), so the
+  starts stay seeded, and the redraws are counted (``last_redrawn``).
 
 Bounds
 ------
@@ -40,11 +45,14 @@ import numpy as np
 
 from protocol.actions import NUM_ACTIONS
 from services.core import geodesic, motion
+from services.core.body import PAPER, Body, apply_actions, disk_fits, safe_mask
 from services.core.geodesic import StartSampler
 from services.core.grid import Workspace
 
 MAX_LIVE = 10_000
 KEEP_FINISHED_S = 600.0
+MAX_REDRAWS = 1000
+"""draws per start at most for a body other than the paper's"""
 
 
 class EpisodeError(Exception):
@@ -100,6 +108,10 @@ class Episode:
     finished_at: float | None = None
     trajectory: list = field(default_factory=list)
     """Poses after every step (the start is ``start``), for trajectory pictures."""
+    body: Body = PAPER
+    """what moves and collides: services/core/body.py"""
+    robot: str = "paper"
+    """the robot profile's name (services/sim/robot.py)"""
 
     def record(self, ws: Workspace, field_: np.ndarray) -> dict:
         """The evaluation record read by ``services.evaluate.metrics.summarise``."""
@@ -119,9 +131,13 @@ class EpisodeTable:
 
     def __init__(self, ws: Workspace, field: np.ndarray, max_live: int = MAX_LIVE,
                  keep_finished_s: float = KEEP_FINISHED_S, clock: Callable[[], float] = time.monotonic,
-                 keep_trajectory: bool = True):
+                 keep_trajectory: bool = True, field_for: Callable[[float], np.ndarray] | None = None):
         self.ws = ws
         self.field = field
+        self.field_for = field_for or (lambda radius_m: geodesic.distance_field(ws, radius_m=radius_m))
+        """the distance field of a body's radius (``field`` is the paper's)"""
+        self.last_redrawn = 0
+        """starts drawn again by the last reset (module docstring)"""
         self.max_live = int(max_live)
         self.keep_finished_s = float(keep_finished_s)
         self.clock = clock
@@ -172,13 +188,18 @@ class EpisodeTable:
         for k in victims:
             del self.episodes[k]
 
+    def body_field(self, body: Body) -> np.ndarray:
+        """The distance field for this body's radius."""
+        return self.field if body.radius_m == PAPER.radius_m else self.field_for(body.radius_m)
+
     def reset(self, n: int, seed: int, step_limit: int, start=None,
-              dist_range: tuple[float, float] | None = None, tag: str | None = None, first: int = 0) -> list[Episode]:
+              dist_range: tuple[float, float] | None = None, tag: str | None = None, first: int = 0,
+              body: Body = PAPER, robot: str = "paper") -> list[Episode]:
         """Start ``n`` episodes ``f"{seed}-{k}"`` (``f"{tag}-{seed}-{k}"`` with a tag), k = first..first+n-1
         (episode k is the same whatever ``first`` and ``n`` are: replicas start parts of one set).
 
         ``start``: None (random, per-episode generator), one pose (x m, y m, psi deg) for all,
-        or n poses. A given start must be a pose where the disk fits.
+        or n poses. A given start must be a pose where the body's disk fits.
         """
         n, seed, step_limit = int(n), int(seed), int(step_limit)
         if n < 1:
@@ -192,9 +213,11 @@ class EpisodeTable:
             raise InvalidRequest(f"first must be >= 0, got {first}")
         index = range(first, first + n)
         rngs = [np.random.default_rng(np.random.SeedSequence([seed & (2**63 - 1), k])) for k in index]
+        field = self.body_field(body)
+        self.last_redrawn = 0
         if start is None:
             sampler = self._sampler(dist_range)
-            starts = np.concatenate([sampler.sample(1, g) for g in rngs])
+            starts = np.concatenate([self._draw(sampler, g, body, field) for g in rngs])
         else:
             starts = np.asarray(start, dtype=np.float64)
             if starts.shape == (3,):
@@ -203,12 +226,12 @@ class EpisodeTable:
                 raise InvalidRequest(f"start must be one pose (3,) or {n} poses ({n}, 3), got {starts.shape}")
             if not np.isfinite(starts).all():
                 raise InvalidRequest("start poses must be finite")
-            bad = np.flatnonzero(~motion.disk_fits(self.ws, starts[:, 0], starts[:, 1]))
+            bad = np.flatnonzero(~disk_fits(self.ws, body, starts[:, 0], starts[:, 1]))
             if bad.size:
                 raise InvalidRequest(f"the robot's disk does not fit at start {starts[bad[0]].tolist()}")
             starts = starts.copy()
             starts[:, 2] = motion.normalise_deg(starts[:, 2])
-        dists = geodesic.geodesic_distance(self.ws, self.field, starts)
+        dists = geodesic.geodesic_distance(self.ws, field, starts)
         # a tag keeps two clients that use the same seed from replacing each other's episodes;
         # the generator depends on (seed, k) alone, so a tag changes ids, not trajectories
         ids = [f"{tag}-{seed}-{k}" if tag else f"{seed}-{k}" for k in index]
@@ -216,11 +239,25 @@ class EpisodeTable:
         out = []
         for k, (eid, g) in enumerate(zip(ids, rngs)):
             ep = Episode(id=eid, seed=seed, index=first + k, rng=g, start=starts[k].copy(), pose=starts[k].copy(),
-                         step_limit=step_limit, start_distance_m=float(dists[k]))
+                         step_limit=step_limit, start_distance_m=float(dists[k]), body=body, robot=robot)
             self.episodes.pop(eid, None)
             self.episodes[eid] = ep
             out.append(ep)
         return out
+
+    def _draw(self, sampler: StartSampler, g: np.random.Generator, body: Body, field: np.ndarray) -> np.ndarray:
+        """One start (1, 3) from the episode's generator, drawn again while ``body`` does not fit or
+        cannot reach the goal from it (never for the paper's body, whose sampler guarantees both)."""
+        pose = sampler.sample(1, g)
+        if body.is_paper:
+            return pose
+        for _ in range(MAX_REDRAWS):
+            if disk_fits(self.ws, body, pose[:, 0], pose[:, 1])[0] and np.isfinite(geodesic.geodesic_distance(self.ws, field, pose)[0]):
+                return pose
+            self.last_redrawn += 1
+            pose = sampler.sample(1, g)
+        raise InvalidRequest(f"no start in {self.ws.name!r} fits a body of radius {body.radius_m:g} m and reaches the goal "
+                             f"within {MAX_REDRAWS} draws")
 
     def step(self, ids: Sequence[str], actions: Sequence[int]) -> list[StepResult]:
         """Apply one action to each episode (batched). Nothing moves if any request is bad."""
@@ -238,11 +275,14 @@ class EpisodeTable:
                 raise EpisodeFinished(f"episode {e.id!r} is finished (success={e.success}, steps={e.steps})")
         if not eps:
             return []
+        body = eps[0].body
+        if any(e.body != body for e in eps):
+            raise InvalidRequest("the episodes of one step must share one robot (they were reset with different ones)")
         poses = np.stack([e.pose for e in eps])
-        new, collided = motion.apply_actions(self.ws, poses, acts, [e.rng for e in eps])
+        new, collided = apply_actions(self.ws, body, poses, acts, [e.rng for e in eps])
         moved = np.hypot(new[:, 0] - poses[:, 0], new[:, 1] - poses[:, 1])
         hit = np.hypot(new[:, 0] - self.ws.goal[0], new[:, 1] - self.ws.goal[1]) <= motion.SUCCESS_RADIUS_M
-        safe = motion.safe_mask(self.ws, new)
+        safe = safe_mask(self.ws, body, new)
         now = self.clock()
         out = []
         for j, e in enumerate(eps):
@@ -269,4 +309,4 @@ class EpisodeTable:
     def records(self, ids: Sequence[str] | None = None) -> list[dict]:
         """Evaluation records (``Episode.record``) of the given or all held episodes."""
         eps = self.episodes.values() if ids is None else [self.get(i) for i in ids]
-        return [e.record(self.ws, self.field) for e in eps]
+        return [e.record(self.ws, self.body_field(e.body)) for e in eps]

@@ -2,18 +2,21 @@
 
 Camera
 ------
-- Pinhole camera at ``CAMERA_HEIGHT_M`` = 0.9 m above the floor, looking along the robot's
-  heading, horizontal and vertical field of view 90 degrees (square images), no roll or pitch.
+- Pinhole camera at height h = ``CAMERA_HEIGHT_M`` = 0.9 m above the floor, looking along the
+  robot's heading, horizontal and vertical field of view ``HFOV_DEG`` = 90 degrees (square images,
+  square pixels), no roll or pitch. A robot's own camera (robot profiles, issue "step 12") passes
+  ``camera_height_m`` (0 < h < WALL_HEIGHT_M: the camera is below the wall tops) and ``hfov_deg``
+  (10..170) to ``render_fpv``; they replace h and 90 degrees everywhere below.
 - Image of size S: row 0 is the top, column 0 the left; pixel (v, u) has its centre at
-  (u + 0.5, v + 0.5); principal point (cx, cy) = (S/2, S/2); focal length f = (S/2) / tan(45 deg)
-  = S/2 pixels.
+  (u + 0.5, v + 0.5); principal point (cx, cy) = (S/2, S/2); focal length f = (S/2) / tan(hfov / 2)
+  (S/2 pixels at 90 degrees). The horizon is the row at cy whatever the height.
 - Column u casts one ray at the pinhole angle atan((u + 0.5 - cx) / f) to the right of the
   heading (image right = robot's right). A wall at perpendicular depth D metres (distance along
   the heading, not along the ray: no fisheye) covers the rows whose centre lies in
-  [cy - f (WALL_HEIGHT_M - CAMERA_HEIGHT_M) / D, cy + f CAMERA_HEIGHT_M / D).
+  [cy - f (WALL_HEIGHT_M - h) / D, cy + f h / D).
 - Rows below the wall see the floor: the floor point of row v is at perpendicular depth
-  f CAMERA_HEIGHT_M / (v + 0.5 - cy) along the column's ray; rows above see the ceiling at
-  WALL_HEIGHT_M likewise. The horizon row of an odd size is always wall.
+  f h / (v + 0.5 - cy) along the column's ray; rows above see the ceiling at WALL_HEIGHT_M
+  likewise. The horizon row of an odd size is always wall.
 
 What is drawn
 -------------
@@ -58,11 +61,13 @@ from services.core.grid import FREE, OCCUPIED, Workspace
 from services.sim.noise import FpvNoise, apply_fpv_noise, require_rng
 
 CAMERA_HEIGHT_M = 0.9
-"""Height of the camera's optical centre above the floor, metres."""
+"""Default height of the camera's optical centre above the floor, metres."""
 WALL_HEIGHT_M = 2.5
 """Height of every wall, and of the ceiling, metres."""
 HFOV_DEG = 90.0
-"""Horizontal (and, for square images, vertical) field of view, degrees."""
+"""Default horizontal (and, for square images, vertical) field of view, degrees."""
+HFOV_RANGE_DEG = (10.0, 170.0)
+"""Fields of view ``render_fpv`` accepts, degrees (a pinhole model stops making sense near 180)."""
 UNKNOWN_WALL_RGB = (24, 24, 24)
 """Colour of UNKNOWN cells and of the grid border seen as walls."""
 NO_REGION_RGB = (128, 128, 128)
@@ -294,20 +299,20 @@ class _Camera:
     """int32 (S, S): hp*wp on ceiling-side rows (the ceiling half of the table), 0 elsewhere."""
 
 
-_CAMERAS: dict[tuple[int, float, int], _Camera] = {}
+_CAMERAS: dict[tuple[int, float, int, float, float], _Camera] = {}
 
 
-def _camera(size: int, res: float, n_cells: int) -> _Camera:
-    key = (size, res, n_cells)
+def _camera(size: int, res: float, n_cells: int, height: float = CAMERA_HEIGHT_M, hfov_deg: float = HFOV_DEG) -> _Camera:
+    key = (size, res, n_cells, height, hfov_deg)
     cam = _CAMERAS.get(key)
     if cam is None:
-        f = (size / 2.0) / math.tan(math.radians(HFOV_DEG / 2.0))
+        f = (size / 2.0) / math.tan(math.radians(hfov_deg / 2.0))
         c = size / 2.0
         vc = np.arange(size) + 0.5
         above, below = vc < c, vc > c
         with np.errstate(divide="ignore"):
-            floor_d = f * CAMERA_HEIGHT_M / (vc - c)
-            ceil_d = f * (WALL_HEIGHT_M - CAMERA_HEIGHT_M) / (c - vc)
+            floor_d = f * height / (vc - c)
+            ceil_d = f * (WALL_HEIGHT_M - height) / (c - vc)
         depth = np.where(below, floor_d, np.where(above, ceil_d, 0.0)) / res
         n_top, n_bottom = int(above.sum()), int(below.sum())
         col_tan = (vc - c) / f
@@ -342,22 +347,30 @@ def rgba_to_rgb(packed: np.ndarray) -> np.ndarray:
 
 
 def render_fpv(ws: Workspace, poses, size: int = 64, noise: FpvNoise | None = None,
-               rng: np.random.Generator | None = None) -> np.ndarray:
+               rng: np.random.Generator | None = None, camera_height_m: float = CAMERA_HEIGHT_M,
+               hfov_deg: float = HFOV_DEG) -> np.ndarray:
     """First-person-view RGB images, uint8 (N, size, size, 3), row 0 at the top.
 
     ``poses``: float (N, 3) of (x metres, y metres, psi degrees), world frame (grid.py).
     ``noise``: an ``FpvNoise`` (lighting gain and pixel noise drawn from ``rng``) or None (exact).
+    ``camera_height_m``: optical centre above the floor, metres, in (0, WALL_HEIGHT_M).
+    ``hfov_deg``: horizontal (= vertical) field of view, degrees, in ``HFOV_RANGE_DEG``.
     Camera model and shading: module docstring.
     """
     poses = _check_poses(poses)
     size = int(size)
     if not MIN_SIZE <= size <= MAX_SIZE:
         raise ValueError(f"size must be in {MIN_SIZE}..{MAX_SIZE}, got {size}")
+    height, hfov_deg = float(camera_height_m), float(hfov_deg)
+    if not 0.0 < height < WALL_HEIGHT_M:
+        raise ValueError(f"camera_height_m must be above the floor and below the {WALL_HEIGHT_M} m wall tops, got {camera_height_m}")
+    if not HFOV_RANGE_DEG[0] <= hfov_deg <= HFOV_RANGE_DEG[1]:
+        raise ValueError(f"hfov_deg must be in {HFOV_RANGE_DEG[0]:g}..{HFOV_RANGE_DEG[1]:g} degrees, got {hfov_deg}")
     if noise is not None:
         rng = require_rng(noise, rng)
     tab = tables(ws)
     n = poses.shape[0]
-    cam = _camera(size, tab.res, tab.hp * tab.wp)
+    cam = _camera(size, tab.res, tab.hp * tab.wp, height, hfov_deg)
     if n == 0:
         return np.zeros((0, size, size, 3), np.uint8)
 
@@ -383,8 +396,8 @@ def render_fpv(ws: Workspace, poses, size: int = 64, noise: FpvNoise | None = No
     with np.errstate(divide="ignore"):
         inv_d = np.where(depth_m > 0, 1.0 / depth_m, np.inf)
     half = size / 2.0
-    top = (half - cam.f * (WALL_HEIGHT_M - CAMERA_HEIGHT_M) * inv_d).astype(np.float32).reshape(n, 1, size)
-    bottom = (half + cam.f * CAMERA_HEIGHT_M * inv_d).astype(np.float32).reshape(n, 1, size)
+    top = (half - cam.f * (WALL_HEIGHT_M - height) * inv_d).astype(np.float32).reshape(n, 1, size)
+    bottom = (half + cam.f * height * inv_d).astype(np.float32).reshape(n, 1, size)
 
     img = np.empty((n, size, size), dtype="<u4")
     col = lambda a: a.astype(np.float32).reshape(n, 1, 1)  # noqa: E731 - per-pose scalars

@@ -25,14 +25,17 @@ from protocol.sim import (
     RenderReply,
     RenderRequest,
     ResetRequest,
+    RobotInfo,
     StepRequest,
 )
+from services.core import body as bodies
 from services.core import geodesic, motion
 from services.core.grid import ROBOT_RADIUS_M, Workspace, first_outside
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
 from services.sim import episodes, localmap, render
 from services.sim.noise import FpvNoise, LocalMapNoise
+from services.sim.robot import DEFAULT_ROBOT, RobotProfile, load_robot, robot_names
 from services.sim.workspaces import load_workspace
 
 log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
@@ -57,15 +60,50 @@ class Hosted:
 
 def host(ws: Workspace, cache_dir: str | None = "data/geodesic") -> Hosted:
     dist = geodesic.distance_field(ws, cache_dir=cache_dir)
-    return Hosted(ws=ws, field=dist, table=episodes.EpisodeTable(ws, dist))
+    table = episodes.EpisodeTable(ws, dist, field_for=lambda r: geodesic.distance_field(ws, cache_dir=cache_dir, radius_m=r))
+    return Hosted(ws=ws, field=dist, table=table)
 
 
-def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: np.random.Generator) -> Image:
-    """Render one kind of observation for a batch of poses (world frame) as a wire Image."""
+def robot_of(name: str, field: str = "robot") -> RobotProfile:
+    """A shipped robot profile by name (a path is not taken over the wire), or bad_request naming ``field``."""
+    names = robot_names()
+    if name not in names:
+        raise ServiceError("bad_request", f"robot {name!r} is not one of the shipped profiles: {', '.join(names)}", field)
+    return load_robot(name)
+
+
+def robot_infos() -> list[RobotInfo]:
+    """Every shipped robot profile, as ``InfoReply.robots`` describes it."""
+    out = []
+    for name in robot_names():
+        r = load_robot(name)
+        b, c, m = r.body, r.camera, r.local_map
+        out.append(RobotInfo(name=name, radius_m=b.radius_m, motion=b.motion, tick_m=b.tick_m, rate_hz=b.rate_hz,
+                             max_v_mps=b.max_v_mps, max_omega_radps=b.max_omega_radps, camera_height_m=c.height_m,
+                             camera_hfov_deg=c.hfov_deg, local_map_fov_deg=m.fov_deg, local_map_range_m=m.range_m,
+                             local_map_resolution_m=m.resolution_m, local_map_size=m.size, slam_noise=r.slam_noise is not None))
+    return out
+
+
+def local_map_side(robot: RobotProfile | None, spec: ObserveSpec) -> int:
+    """Side in pixels of the local maps rendered for this robot and spec."""
+    return spec.local_map_size if robot is None else localmap.sensor_side(robot.local_map, spec.local_map_size)
+
+
+def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: np.random.Generator,
+           robot: RobotProfile | None = None) -> Image:
+    """Render one kind of observation for a batch of poses (world frame) as a wire Image, with the
+    robot's own camera, local-map sensor and SLAM noise (the paper's when ``robot`` is None or paper)."""
+    own = robot is not None and robot.name != DEFAULT_ROBOT
     if kind == "fpv":
-        arr = render.render_fpv(ws, poses, size=spec.fpv_size, noise=FpvNoise() if spec.noise else None, rng=rng)
+        cam = {"camera_height_m": robot.camera.height_m, "hfov_deg": robot.camera.hfov_deg} if own else {}
+        arr = render.render_fpv(ws, poses, size=spec.fpv_size, noise=FpvNoise() if spec.noise else None, rng=rng, **cam)
     else:
-        arr = localmap.render_local_map(ws, poses, size=spec.local_map_size, noise=LocalMapNoise() if spec.noise else None, rng=rng)
+        noise = LocalMapNoise() if spec.noise else None
+        if own and robot.slam_noise is not None:
+            noise = robot.slam_noise
+        arr = localmap.render_local_map(ws, poses, size=spec.local_map_size, noise=noise, rng=rng,
+                                        sensor=robot.local_map if own else None)
     if spec.image_format == "png":
         import cv2
 
@@ -93,22 +131,23 @@ def states_of(poses: np.ndarray, rows: list[tuple], safe: np.ndarray) -> list[Ep
 
 
 def observe(h: Hosted, name: str, poses: np.ndarray, states: list[EpisodeState], spec: ObserveSpec,
-            noise_seed: list[int]) -> Observations:
+            noise_seed: list[int], robot: RobotProfile | None = None, redrawn: int = 0) -> Observations:
     """The observations of a snapshot: its states and their images (rendered without the lock)."""
     rng = np.random.default_rng(noise_seed)
     return Observations(
         workspace=name,
         states=states,
-        fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
-        local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
+        fpv=images("fpv", h.ws, poses, spec, rng, robot) if spec.fpv else None,
+        local_map=images("local_map", h.ws, poses, spec, rng, robot) if spec.local_map else None,
+        starts_redrawn=redrawn,
     )
 
 
-def check_images(spec: ObserveSpec, n: int, field: str) -> None:
+def check_images(spec: ObserveSpec, n: int, field: str, robot: RobotProfile | None = None) -> None:
     """Refuse a batch whose images of one kind would exceed ``MAX_IMAGE_BATCH_BYTES`` (the reply
     must fit a message), before anything is rendered or moved."""
     for kind, on, side, name in (("first-person images", spec.fpv, spec.fpv_size, "fpv_size"),
-                                 ("local maps", spec.local_map, spec.local_map_size, "local_map_size")):
+                                 ("local maps", spec.local_map, local_map_side(robot, spec), "local_map_size")):
         size = n * side * side * 3
         if on and size > MAX_IMAGE_BATCH_BYTES:
             most = MAX_IMAGE_BATCH_BYTES // (side * side * 3)
@@ -162,19 +201,22 @@ class Simulator:
             grid=NDArray.of(ws.occupancy) if req.include_grid else None, goal=ws.goal,
             goal_radius_m=motion.SUCCESS_RADIUS_M, start_distance_m=ws.start_distance, free_bbox=ws.free_bbox(),
             robot_radius_m=ROBOT_RADIUS_M, step_m=STEP_M, eval_step_limit=EVAL_STEP_LIMIT,
-            train_step_limit=TRAIN_STEP_LIMIT, local_map_radius_m=LOCAL_MAP_RADIUS_M,
+            train_step_limit=TRAIN_STEP_LIMIT, local_map_radius_m=LOCAL_MAP_RADIUS_M, robots=robot_infos(),
         )
 
     def reset(self, req: ResetRequest, workspace: str) -> Observations:
         h = self._get(workspace)
+        robot = robot_of(req.robot)
         check_png(req.observe, req.count)
-        check_images(req.observe, req.count, "count")
+        check_images(req.observe, req.count, "count", robot)
         start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
         if start is not None:
             check_within(h.ws, start, "starts")
         with h.lock:
             try:
-                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag, first=req.first)
+                eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag, first=req.first,
+                                    body=robot.body, robot=robot.name)
+                redrawn = h.table.last_redrawn
             except episodes.InvalidRequest as exc:
                 raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
             except episodes.EpisodeError as exc:
@@ -183,14 +225,20 @@ class Simulator:
                 raise ServiceError("bad_request", str(exc)) from None
             poses, rows = snapshot(eps, None)
         # masks and images depend on the poses alone: made after the lock, so that steps go on
-        states = states_of(poses, rows, motion.safe_mask(h.ws, poses))
+        states = states_of(poses, rows, bodies.safe_mask(h.ws, robot.body, poses))
         self._publish(h, workspace, states)
-        return observe(h, workspace, poses, states, req.observe, [req.seed, req.first, 1])
+        return observe(h, workspace, poses, states, req.observe, [req.seed, req.first, 1], robot, redrawn)
 
     def step(self, req: StepRequest, workspace: str) -> Observations:
         h = self._get(workspace)
         check_png(req.observe, len(req.episodes))
-        check_images(req.observe, len(req.episodes), "episodes")
+        with h.lock:
+            try:
+                first = h.table.get(req.episodes[0])
+            except episodes.EpisodeError as exc:
+                raise _episode_error(exc) from None
+        robot = load_robot(first.robot)
+        check_images(req.observe, len(req.episodes), "episodes", robot)
         with h.lock:
             try:
                 results = h.table.step(req.episodes, req.actions)
@@ -202,7 +250,7 @@ class Simulator:
         # a step already reports the safe mask at the new pose
         states = states_of(poses, rows, np.array([r.safe for r in results]))
         self._publish(h, workspace, states)
-        return observe(h, workspace, poses, states, req.observe, noise_seed)
+        return observe(h, workspace, poses, states, req.observe, noise_seed, robot)
 
     def render(self, req: RenderRequest, workspace: str) -> RenderReply:
         h = self._get(workspace)
@@ -210,15 +258,16 @@ class Simulator:
         if not np.isfinite(poses).all():
             raise ServiceError("bad_request", "poses must be finite", "poses")
         spec = req.observe
+        robot = robot_of(req.robot)
         check_png(spec, poses.shape[0])
-        check_images(spec, poses.shape[0], "poses")
+        check_images(spec, poses.shape[0], "poses", robot)
         check_within(h.ws, poses, "poses")
         rng = np.random.default_rng([req.seed, 3])
         # no lock: rendering touches no episode, and its scratch buffers are per thread
         return RenderReply(
-            fpv=images("fpv", h.ws, poses, spec, rng) if spec.fpv else None,
-            local_map=images("local_map", h.ws, poses, spec, rng) if spec.local_map else None,
-            safe=NDArray.of(motion.safe_mask(h.ws, poses)),
+            fpv=images("fpv", h.ws, poses, spec, rng, robot) if spec.fpv else None,
+            local_map=images("local_map", h.ws, poses, spec, rng, robot) if spec.local_map else None,
+            safe=NDArray.of(bodies.safe_mask(h.ws, robot.body, poses)),
         )
 
     def _publish(self, h: Hosted, workspace: str, states: list[EpisodeState]) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol import keys
-from protocol.actions import NUM_ACTIONS, canonical_to_robot_actions
+from protocol.actions import NUM_ACTIONS, canonical_to_robot_actions, subgoals_m
 from protocol.common import NDArray
 from protocol.embedding import LmdEmbedRequest
 from protocol.limits import MAX_BATCH
@@ -98,7 +98,7 @@ class Student:
                                f"`lmdpgn train student --workspace {workspace} --name {self.name}`")
         probs = canonical_to_robot_actions(canonical_probs(model, descriptors), np.asarray(r.phi_deg, dtype=np.float64))
         actions, p = act(probs, safe, temperature, draws)
-        return StudentActReply(actions=actions.tolist(), probs=NDArray.of(p))
+        return StudentActReply(actions=actions.tolist(), probs=NDArray.of(p), subgoals=NDArray.of(subgoals_m(actions)))
 
 
 def serve_student(svc: Service, student: Student) -> None:

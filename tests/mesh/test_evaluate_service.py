@@ -129,6 +129,26 @@ def test_the_oracle_beats_random_on_the_same_starts(mesh):
     assert oracle.success_rate > random.success_rate
 
 
+@pytest.mark.parametrize("robot", ["wide_diff_drive", "small_holonomic"])
+def test_the_oracle_plans_for_the_body_of_the_robot_it_is_scored_on(mesh, robot):
+    reply = score(mesh, planner="oracle", episodes=30, seed=0, robot=robot)
+    assert reply.robot == robot
+    assert reply.success_rate >= 0.9 and reply.collisions_per_episode == 0.0
+
+
+def test_starts_that_a_wider_body_does_not_fit_are_drawn_again_and_counted(mesh):
+    wide = score(mesh, planner="random", episodes=40, seed=0, robot="wide_diff_drive", trajectories=1)
+    paper = score(mesh, planner="random", episodes=40, seed=0, trajectories=1)
+    assert wide.starts_redrawn > 0 and paper.starts_redrawn == 0
+
+
+def test_a_robot_the_simulator_does_not_ship_is_bad_request_on_robot(mesh):
+    with pytest.raises(RemoteError) as info:
+        score(mesh, planner="random", episodes=2, robot="hexapod")
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "robot"), info.value.error.message
+    assert "wide_diff_drive" in info.value.error.message
+
+
 def test_episodes_score_alike_in_any_batch(mesh):
     a, ra = evaluate(mesh.session, WS, RandomPlanner(seed=1), episodes=10, seed=1, prefix=mesh.prefix, batch=3)
     b, rb = evaluate(mesh.session, WS, RandomPlanner(seed=1), episodes=10, seed=1, prefix=mesh.prefix)
