@@ -52,6 +52,8 @@ class RobotInfo(Value):
     local_map_resolution_m: float | None = Field(description="metres per pixel of its maps; null: 2.5 m over the asked size")
     local_map_size: int | None = Field(description="pixels per side of its maps; null: ObserveSpec.local_map_size")
     slam_noise: bool = Field(description="its local maps carry the SLAM noise model at every step")
+    rolling_map: bool = Field(False, description="its local map keeps what its sensor saw during the episode (a rolling map, "
+                              "as a ROS local costmap keeps its marks), drawn around its pose; a render shows the current view alone")
 
 
 class InfoReply(Message):

@@ -28,6 +28,7 @@ Poses are ``(x m, y m, psi deg)`` in the world frame of ``services.core.grid``.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from collections.abc import Sequence
@@ -133,7 +134,7 @@ def paths(body: Body, poses: np.ndarray, bearings_deg: np.ndarray) -> np.ndarray
     ``bearings_deg`` (N, K) degrees robot frame, unobstructed; sample 0 is where the body is
     once a turn on the spot is made, the last is the end pose."""
     if body.motion == "diff_drive":
-        return _diff_drive_paths(body, poses, bearings_deg)[0]
+        return _moved(poses, _relative_paths(body, bearings_deg))
     head = poses[:, 2, None] + bearings_deg
     rad = np.deg2rad(head)
     off = np.linspace(0.0, STEP_M, motion.N_SAMPLES)
@@ -141,6 +142,38 @@ def paths(body: Body, poses: np.ndarray, bearings_deg: np.ndarray) -> np.ndarray
     out[..., 0] = poses[:, 0, None, None] + np.cos(rad)[..., None] * off
     out[..., 1] = poses[:, 1, None, None] + np.sin(rad)[..., None] * off
     out[..., 2] = (head if body.motion == "turn_then_move" else np.broadcast_to(poses[:, 2, None], head.shape))[..., None]
+    return out
+
+
+@functools.lru_cache(maxsize=256)
+def _relative_path(body: Body, bearing_deg: float) -> np.ndarray:
+    """The diff-drive path (T, 3) from the pose (0, 0, 0) to the subgoal at this bearing. The
+    controller sees only the subgoal relative to the robot, so every other pose's path is this one
+    moved there (``_moved``): computed once per bearing, not once per pose."""
+    out = _diff_drive_paths(body, np.zeros((1, 3)), np.array([[bearing_deg]]))[0][0, 0]
+    out.setflags(write=False)
+    return out
+
+
+def _relative_paths(body: Body, bearings_deg: np.ndarray) -> np.ndarray:
+    """(N, K, T, 3) relative paths, each padded with its end pose to the longest."""
+    b = np.asarray(bearings_deg, dtype=np.float64)
+    keys = np.round(b, 9)
+    uniq, inv = np.unique(keys, return_inverse=True)
+    rel = [_relative_path(body, float(u)) for u in uniq]
+    t = max(len(r) for r in rel)
+    table = np.stack([np.concatenate([r, np.repeat(r[-1:], t - len(r), axis=0)]) for r in rel])
+    return table[inv.reshape(b.shape)]
+
+
+def _moved(poses: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    """Relative paths (N, K, T, 3) carried to the world frame of poses (N, 3)."""
+    psi = np.deg2rad(poses[:, 2])[:, None, None]
+    c, s = np.cos(psi), np.sin(psi)
+    out = np.empty_like(rel)
+    out[..., 0] = poses[:, 0, None, None] + c * rel[..., 0] - s * rel[..., 1]
+    out[..., 1] = poses[:, 1, None, None] + s * rel[..., 0] + c * rel[..., 1]
+    out[..., 2] = poses[:, 2, None, None] + rel[..., 2]
     return out
 
 

@@ -161,6 +161,20 @@ def _resize(images: np.ndarray, size: int, interpolation: int) -> np.ndarray:
     return np.stack([cv2.resize(im, (size, size), interpolation=interpolation) for im in images])
 
 
+def resample_local_maps(maps: np.ndarray, size: int) -> np.ndarray:
+    """Local maps of any side covering the same disk, resampled to ``size`` pixels a side by the
+    nearest pixel with the centres aligned: pixel j takes source pixel round(j (S - 1) / (size - 1)),
+    so the robot's centre pixel stays the centre and no colour is invented (a 101 x 101 map at
+    0.05 m gives exactly the 51 x 51 map at 0.1 m, every other pixel). cv2's nearest resize maps
+    pixel edges, not centres, and moved the robot off its pixel."""
+    _resize(maps[:0], size, cv2.INTER_NEAREST)  # the dtype and shape checks
+    n, s = maps.shape[:2]
+    if n == 0 or (s == size and maps.shape[2] == size):
+        return maps
+    idx = np.rint(np.arange(size) * ((s - 1) / (size - 1))).astype(np.intp)
+    return np.ascontiguousarray(maps[:, idx][:, :, idx])
+
+
 @torch.no_grad()
 def predict_proba(model: nn.Module, images: np.ndarray, batch: int = 512) -> np.ndarray:
     """float32 (N, C) class probabilities of uint8 (N, S, S, 3) images."""
@@ -188,13 +202,14 @@ def embed_lmd(model: nn.Module, maps: np.ndarray, k: int, region: ReferenceRegio
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local maps -> ``(phi_deg (N,), rre float32 (N, C), top1 int64 (N,))`` with C the model's classes.
 
-    Maps of another size are resampled (nearest, no new colours) to ``model.input_size``, then
+    Maps of another size are resampled (``resample_local_maps``: nearest, centres aligned, no new
+    colours) to ``model.input_size``, then
     canonicalised with ``region`` (default: the one the model was trained with, which
     :func:`load_artefact` attaches as ``model.lmd_region``, else ``DEFAULT_REGION``) and, for a
     learned criterion, the compass it attaches as ``model.lmd_compass``.
     """
     size = int(getattr(model, "input_size", maps.shape[1]))
-    maps = _resize(np.asarray(maps), size, cv2.INTER_NEAREST)
+    maps = resample_local_maps(np.asarray(maps), size)
     region = region or getattr(model, "lmd_region", DEFAULT_REGION)
     chooser = getattr(model, "lmd_compass", None) if region.criterion in LEARNED_CRITERIA else None
     phi, canon = canonicalise(maps, region, chooser)

@@ -112,6 +112,8 @@ class Episode:
     """what moves and collides: services/core/body.py"""
     robot: str = "paper"
     """the robot profile's name (services/sim/robot.py)"""
+    memory: np.ndarray | None = None
+    """the cells its sensor has shown this episode, for a robot that keeps a rolling map (services/sim/rolling.py)"""
 
     def record(self, ws: Workspace, field_: np.ndarray) -> dict:
         """The evaluation record read by ``services.evaluate.metrics.summarise``."""

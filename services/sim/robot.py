@@ -16,6 +16,7 @@ out, and then is the paper's robot's)::
     local_map: {fov_deg: 360, range_m: 2.7}     # degrees (10..360), metres (0.5..10); optional
                                                 # resolution_m (0.02..0.2 m per pixel) and size (8..512 pixels), both or neither
     slam_noise: false                           # or true (LocalMapNoise's defaults) or a mapping of its fields
+    rolling_map: false                          # true: its local map keeps what its sensor saw this episode
 
 Whatever is wrong in a file is one sentence naming the file and the field (``RobotError``, a
 ValueError), e.g. ``robot file services/sim/robots/x.yaml: camera.height_m must be a number with
@@ -124,6 +125,9 @@ class RobotProfile:
     local_map: LocalMapSensor
     slam_noise: LocalMapNoise | None
     """None: local maps are exact"""
+    rolling_map: bool = False
+    """its local map is a rolling map of everything its sensor saw during the episode (as a ROS local
+    costmap keeps its marks), drawn around its pose: services/sim/rolling.py"""
 
     def summary(self) -> str:
         """One line: radius, motion, camera, local map (and SLAM noise if any), as `lmdpgn sim robots` prints it."""
@@ -143,12 +147,14 @@ class RobotProfile:
         if self.slam_noise is not None:
             n = self.slam_noise
             parts.append(f"slam noise +-{n.pose_jitter_deg:g} deg +-{n.pose_jitter_m:g} m dropout {n.dropout:g}")
+        if self.rolling_map:
+            parts.append("rolling map")
         return ", ".join(parts)
 
 
 # ---- reading a file ----
 
-_KEYS = ("description", "body", "motion", "camera", "local_map", "slam_noise")
+_KEYS = ("description", "body", "motion", "camera", "local_map", "slam_noise", "rolling_map")
 _MOTION_KEYS = {"turn_then_move": (), "holonomic": ("tick_m",), "diff_drive": ("rate_hz", "max_v_mps", "max_omega_radps")}
 _SECTION_KEYS = {
     "body": ("radius_m",),
@@ -261,8 +267,11 @@ def load_robot_file(path: str | os.PathLike) -> RobotProfile:
     else:
         raise f.fail(f"slam_noise must be true, false or a mapping of {', '.join(_SECTION_KEYS['slam_noise'])}, "
                      f"got {noise_doc!r}")
+    rolling = doc.get("rolling_map", False)
+    if not isinstance(rolling, bool):
+        raise f.fail(f"rolling_map must be true or false, got {rolling!r}")
     return RobotProfile(name=name, description=desc.strip(), body=body_, camera=camera, local_map=local_map,
-                        slam_noise=slam_noise)
+                        slam_noise=slam_noise, rolling_map=rolling)
 
 
 # ---- by name ----

@@ -4,6 +4,7 @@ services/core."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ from services.core import geodesic, motion
 from services.core.grid import ROBOT_RADIUS_M, Workspace, first_outside
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import Service, ServiceError, wait_for_signal
-from services.sim import episodes, localmap, render
+from services.sim import episodes, localmap, render, rolling
 from services.sim.noise import FpvNoise, LocalMapNoise
 from services.sim.robot import DEFAULT_ROBOT, RobotProfile, load_robot, robot_names
 from services.sim.workspaces import load_workspace
@@ -81,7 +82,8 @@ def robot_infos() -> list[RobotInfo]:
         out.append(RobotInfo(name=name, radius_m=b.radius_m, motion=b.motion, tick_m=b.tick_m, rate_hz=b.rate_hz,
                              max_v_mps=b.max_v_mps, max_omega_radps=b.max_omega_radps, camera_height_m=c.height_m,
                              camera_hfov_deg=c.hfov_deg, local_map_fov_deg=m.fov_deg, local_map_range_m=m.range_m,
-                             local_map_resolution_m=m.resolution_m, local_map_size=m.size, slam_noise=r.slam_noise is not None))
+                             local_map_resolution_m=m.resolution_m, local_map_size=m.size, slam_noise=r.slam_noise is not None,
+                             rolling_map=r.rolling_map))
     return out
 
 
@@ -91,9 +93,11 @@ def local_map_side(robot: RobotProfile | None, spec: ObserveSpec) -> int:
 
 
 def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: np.random.Generator,
-           robot: RobotProfile | None = None) -> Image:
+           robot: RobotProfile | None = None, memories: list | None = None) -> Image:
     """Render one kind of observation for a batch of poses (world frame) as a wire Image, with the
-    robot's own camera, local-map sensor and SLAM noise (the paper's when ``robot`` is None or paper)."""
+    robot's own camera, local-map sensor and SLAM noise (the paper's when ``robot`` is None or paper).
+    ``memories``: the episodes' rolling maps for a robot that keeps one (updated here with what its
+    sensor sees now; the map is then drawn from them, exact)."""
     own = robot is not None and robot.name != DEFAULT_ROBOT
     if kind == "fpv":
         cam = {"camera_height_m": robot.camera.height_m, "hfov_deg": robot.camera.hfov_deg} if own else {}
@@ -102,8 +106,14 @@ def images(kind: str, ws: Workspace, poses: np.ndarray, spec: ObserveSpec, rng: 
         noise = LocalMapNoise() if spec.noise else None
         if own and robot.slam_noise is not None:
             noise = robot.slam_noise
-        arr = localmap.render_local_map(ws, poses, size=spec.local_map_size, noise=noise, rng=rng,
+        arr = localmap.render_local_map(ws, poses, size=spec.local_map_size, noise=None if memories else noise, rng=rng,
                                         sensor=robot.local_map if own else None)
+        if memories:
+            sensor, size = robot.local_map, spec.local_map_size
+            pitch = localmap.sensor_pitch_m(sensor, size)
+            rolling.mark(ws, memories, poses, arr, pitch)
+            around = dataclasses.replace(sensor, fov_deg=360.0)
+            arr = rolling.draw(ws, memories, poses, localmap.render_local_map(ws, poses, size=size, sensor=around), pitch)
     if spec.image_format == "png":
         import cv2
 
@@ -131,14 +141,15 @@ def states_of(poses: np.ndarray, rows: list[tuple], safe: np.ndarray) -> list[Ep
 
 
 def observe(h: Hosted, name: str, poses: np.ndarray, states: list[EpisodeState], spec: ObserveSpec,
-            noise_seed: list[int], robot: RobotProfile | None = None, redrawn: int = 0) -> Observations:
+            noise_seed: list[int], robot: RobotProfile | None = None, redrawn: int = 0,
+            memories: list | None = None) -> Observations:
     """The observations of a snapshot: its states and their images (rendered without the lock)."""
     rng = np.random.default_rng(noise_seed)
     return Observations(
         workspace=name,
         states=states,
         fpv=images("fpv", h.ws, poses, spec, rng, robot) if spec.fpv else None,
-        local_map=images("local_map", h.ws, poses, spec, rng, robot) if spec.local_map else None,
+        local_map=images("local_map", h.ws, poses, spec, rng, robot, memories) if spec.local_map else None,
         starts_redrawn=redrawn,
     )
 
@@ -217,6 +228,9 @@ class Simulator:
                 eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag, first=req.first,
                                     body=robot.body, robot=robot.name)
                 redrawn = h.table.last_redrawn
+                if robot.rolling_map:
+                    for e in eps:
+                        e.memory = rolling.new_memory(h.ws)
             except episodes.InvalidRequest as exc:
                 raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
             except episodes.EpisodeError as exc:
@@ -227,7 +241,8 @@ class Simulator:
         # masks and images depend on the poses alone: made after the lock, so that steps go on
         states = states_of(poses, rows, bodies.safe_mask(h.ws, robot.body, poses))
         self._publish(h, workspace, states)
-        return observe(h, workspace, poses, states, req.observe, [req.seed, req.first, 1], robot, redrawn)
+        memories = [e.memory for e in eps] if robot.rolling_map else None
+        return observe(h, workspace, poses, states, req.observe, [req.seed, req.first, 1], robot, redrawn, memories)
 
     def step(self, req: StepRequest, workspace: str) -> Observations:
         h = self._get(workspace)
@@ -250,7 +265,8 @@ class Simulator:
         # a step already reports the safe mask at the new pose
         states = states_of(poses, rows, np.array([r.safe for r in results]))
         self._publish(h, workspace, states)
-        return observe(h, workspace, poses, states, req.observe, noise_seed, robot)
+        memories = [e.memory for e in eps] if robot.rolling_map else None
+        return observe(h, workspace, poses, states, req.observe, noise_seed, robot, memories=memories)
 
     def render(self, req: RenderRequest, workspace: str) -> RenderReply:
         h = self._get(workspace)

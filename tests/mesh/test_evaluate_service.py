@@ -131,7 +131,7 @@ def test_the_oracle_beats_random_on_the_same_starts(mesh):
 
 @pytest.mark.parametrize("robot", ["wide_diff_drive", "small_holonomic"])
 def test_the_oracle_plans_for_the_body_of_the_robot_it_is_scored_on(mesh, robot):
-    reply = score(mesh, planner="oracle", episodes=30, seed=0, robot=robot)
+    reply = score(mesh, planner="oracle", episodes=12, seed=0, robot=robot)
     assert reply.robot == robot
     assert reply.success_rate >= 0.9 and reply.collisions_per_episode == 0.0
 

@@ -16,7 +16,8 @@ from services.sim.noise import LocalMapNoise
 from services.sim.robot import DEFAULT_ROBOT, ROBOT_DIR, Camera, RobotError, load_robot, load_robot_file, robot_names
 
 ROOT = Path(__file__).resolve().parents[3]
-SHIPPED = ("paper", "wide_diff_drive", "small_holonomic", "lidar_270", "slam_noisy", "low_camera", "fov_270", "map_101px")
+SHIPPED = ("paper", "wide_diff_drive", "small_holonomic", "lidar_270", "slam_noisy", "low_camera", "fov_270", "map_101px",
+           "lidar_270_rolling")
 
 PAPER_YAML = """\
 description: a test robot
@@ -190,7 +191,8 @@ def test_a_file_inside_the_working_folder_is_named_relative_to_it(tmp_path, monk
 
 def test_a_file_that_is_not_a_mapping_or_not_yaml_or_missing(tmp_path):
     listed = write(tmp_path, "- a\n- b\n", name="listed")
-    assert refusal(listed) == f"robot file {listed} is not a YAML mapping of description, body, motion, camera, local_map, slam_noise"
+    assert refusal(listed) == (f"robot file {listed} is not a YAML mapping of description, body, motion, camera, local_map, "
+                               "slam_noise, rolling_map")
     broken = write(tmp_path, "body: {radius_m: [\n", name="broken")
     assert refusal(broken).startswith(f"robot file {broken} is not valid YAML at line")
     assert refusal(tmp_path / "nope.yaml") == f"robot file {tmp_path / 'nope.yaml'} does not exist"

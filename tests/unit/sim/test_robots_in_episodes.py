@@ -101,3 +101,32 @@ def test_a_step_moves_the_episode_with_its_robots_body(simulator):
     after = simulator.step(StepRequest(episodes=[s.episode for s in obs.states], actions=acts,
                                        observe=ObserveSpec(fpv=False, local_map=False)), "apartment")
     assert [s.pose.psi for s in after.states] == pytest.approx([s.pose.psi for s in obs.states])  # it never turns
+
+
+def test_a_rolling_map_keeps_what_the_sensor_saw_and_starts_as_its_view(simulator):
+    spec = ObserveSpec(fpv=False)
+    plain = simulator.reset(ResetRequest(count=8, seed=9, robot="lidar_270", tag="p", observe=spec), "apartment")
+    obs = simulator.reset(ResetRequest(count=8, seed=9, robot="lidar_270_rolling", tag="r", observe=spec), "apartment")
+    first = obs.local_map.array.to_numpy()
+    # at the start the memory is the first scan: the same map but for cells half-shown at its edges
+    assert (first != plain.local_map.array.to_numpy()).any(axis=3).mean() < 0.02
+    known = [first.any(axis=3).mean()]
+    for _ in range(3):
+        acts = [int(np.flatnonzero(s.safe[1:])[0]) + 1 for s in obs.states]
+        obs = simulator.step(StepRequest(episodes=[s.episode for s in obs.states], actions=acts, observe=spec), "apartment")
+        known.append(obs.local_map.array.to_numpy().any(axis=3).mean())
+    assert known[-1] > known[0]  # the quarter behind the robot fills in as it turns and moves
+
+
+def test_a_rolling_map_draws_only_what_is_in_line_of_sight_now(simulator):
+    spec = ObserveSpec(fpv=False)
+    obs = simulator.reset(ResetRequest(count=8, seed=9, robot="lidar_270_rolling", tag="s", observe=spec), "apartment")
+    for _ in range(4):
+        acts = [int(np.flatnonzero(s.safe[1:])[0]) + 1 for s in obs.states]
+        obs = simulator.step(StepRequest(episodes=[s.episode for s in obs.states], actions=acts, observe=spec), "apartment")
+    poses = np.array([[s.pose.x, s.pose.y, s.pose.psi] for s in obs.states])
+    around = simulator.render(RenderRequest(poses=NDArray.of(poses), observe=spec, robot="map_101px"), "apartment")
+    full = around.local_map.array.to_numpy()
+    rolled = obs.local_map.array.to_numpy()
+    shown = rolled.any(axis=3)
+    assert np.array_equal(rolled[shown], full[shown])  # every pixel drawn is one a 360-degree sensor sees now
