@@ -72,6 +72,7 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks.timings.bench_sim
 	$(BIN)/python -m benchmarks.timings.bench_render
 	$(BIN)/python -m benchmarks.timings.bench_embedding
+	$(BIN)/python -m benchmarks.timings.bench_record
 	$(BIN)/python -m benchmarks.timings.bench_nnql
 	$(BIN)/python -m benchmarks.timings.bench_teacher
 	$(BIN)/python -m benchmarks.timings.bench_load

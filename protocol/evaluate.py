@@ -42,6 +42,8 @@ class ScoreRequest(Message):
     fpv_size: int = Field(64, ge=MIN_FPV_SIZE, le=MAX_FPV_SIZE, description="side of the first-person images given to the teacher, pixels "
                                                           "(the size it was trained on: 64, or 224 in the paper profile)")
     trajectories: int = Field(0, ge=0, le=MAX_TRAJECTORIES, description="answer the poses of the first this many episodes")
+    record: int = Field(0, ge=0, le=MAX_TRAJECTORIES, description="record the first this many episodes to an MCAP file in "
+                        "Foxglove's schemas, one message per simulator step (docs/foxglove/README.md); 0: none, at no cost")
     robot: RobotName = Field("paper", description="the robot that runs the episodes (ResetRequest.robot): its body, motion and "
                              "sensors; the planner is not retrained for it, the oracle plans for its body")
     planner_timeout_s: float | None = Field(
@@ -63,6 +65,9 @@ class ScoreReply(Message):
     seed: int = Field(ge=0, le=MAX_SEED)
     picture: str | None = Field(None, description="path, on the evaluator's host, of a PNG of the first episodes' "
                                                   "trajectories on the workspace map (start red, path blue, goal green)")
+    recording: str | None = Field(None, description="path, on the evaluator's host, of the MCAP recording of the first "
+                                                    "ScoreRequest.record episodes (beside the picture); null when none was "
+                                                    "asked for or it could not be written")
     trajectories: list[NDArray] | None = Field(None, max_length=MAX_TRAJECTORIES, description="float64 (T, 3) per episode, the first "
                                                "ScoreRequest.trajectories episodes: x m, y m, psi deg, world frame, "
                                                "from the start to the last pose")

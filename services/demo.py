@@ -24,6 +24,10 @@ evaluate/report.py) and stops every service it started, also on Ctrl-C or SIGTER
   starts and then goes by the file's stem, as a shipped workspace by its name: the simulator hosts
   the file, the other services learn the map from it, and the artefacts are
   ``models/<stem>/``, ``kd/<stem>/``.
+- The first ``record_episodes`` (3) test episodes of every planner and workspace are recorded by
+  the evaluator (``ScoreRequest.record``) and copied into ``runs/<timestamp>/recordings/``, one
+  MCAP file per planner and workspace for Foxglove (docs/foxglove/README.md); the report lists
+  them. ``--record-episodes 0`` records none.
 - The demo refuses to start when a process of its plan already runs from its run folder (a
   ``make up`` mesh there serves another data folder): ``make down`` first, or give it its own
   ``--run-dir``, ``--connect`` and ``--prefix``.
@@ -50,6 +54,8 @@ TEST_STEP_LIMIT = 50
 """steps per test episode (the paper's)"""
 PICTURE_STARTS = 3
 """starts drawn per workspace in the report's trajectory pictures"""
+RECORDED_EPISODES = 3
+"""test episodes recorded per planner and workspace by default (Options.record_episodes)"""
 CORE_PLANNERS = ("random", "teacher", "student:mlp", "oracle")
 """scored on every workspace, in the order of the report's columns"""
 
@@ -139,6 +145,9 @@ class Options:
     """every log line on the console too"""
     start_timeout_s: float = 180.0
     """seconds for the mesh to come up"""
+    record_episodes: int = RECORDED_EPISODES
+    """the first test episodes of every planner and workspace recorded for Foxglove (MCAP, one message per
+    step: docs/foxglove/README.md) into {runs_dir}/<timestamp>/recordings/; 0 records none"""
 
     def __post_init__(self):
         self.workspaces = tuple(self.workspaces or self.profile.workspaces)
@@ -165,13 +174,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", default="run", help="pid files and logs of the services (default run)")
     p.add_argument("--runs-dir", default="runs", help="reports: RUNS/<timestamp>/ and RUNS/latest (default runs)")
     p.add_argument("--keep", action="store_true", help="leave the mesh running")
+    p.add_argument("--record-episodes", type=whole_number(0, 32), default=RECORDED_EPISODES, metavar="K",
+                   help=f"record the first K test episodes of every planner and workspace for Foxglove into the report's "
+                        f"recordings/ folder (default {RECORDED_EPISODES}; 0: none)")
 
 
 def options_from_args(a: argparse.Namespace) -> Options:
     return Options(profile=PROFILES[a.profile], workspaces=tuple(a.workspace or ()), episodes=a.episodes, seed=a.seed,
                    train_seed=a.train_seed,
                    data_dir=a.data_dir or "", run_dir=a.run_dir, runs_dir=a.runs_dir, planners=tuple(a.planner),
-                   keep=a.keep, verbose=bool(getattr(a, "verbose", False)))
+                   keep=a.keep, verbose=bool(getattr(a, "verbose", False)),
+                   record_episodes=getattr(a, "record_episodes", RECORDED_EPISODES))
 
 
 class DemoError(RuntimeError):
@@ -447,8 +460,9 @@ def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cf
         ws.curve(run)
 
 
-def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Stages) -> tuple[dict, list]:
-    """One planner through ``eval/{ws}/score``: (the ``eval --json`` entry, its first trajectories)."""
+def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Stages) -> tuple[dict, list, str | None]:
+    """One planner through ``eval/{ws}/score``: (the ``eval --json`` entry, its first trajectories, the
+    path of its recording on the evaluator's host or None)."""
     from protocol import keys
     from protocol.evaluate import ScoreRequest
     from services.evaluate.episodes import JSON_FIELDS
@@ -456,14 +470,41 @@ def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Sta
 
     with stages.stage(f"{workspace}: score {planner}") as say:
         req = ScoreRequest(planner=planner, episodes=opts.episodes, seed=opts.seed, step_limit=TEST_STEP_LIMIT,
-                           fpv_size=opts.profile.fpv_size, trajectories=PICTURE_STARTS)
+                           fpv_size=opts.profile.fpv_size, trajectories=PICTURE_STARTS, record=opts.record_episodes)
         reply = ask(session, keys.EVAL_SCORE, req, timeout=3600.0, prefix=cfg.prefix, workspace=workspace)
         entry = {**reply.model_dump(mode="json", exclude={"trajectories"}), "step_limit": TEST_STEP_LIMIT}
         entry = {k: entry[k] for k in JSON_FIELDS}
         lo, hi = entry["success_ci95"]
         say(f"success {100 * entry['success_rate']:5.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]  SPL {entry['spl']:.3f}  "
             f"({entry['episodes']} episodes)")
-    return entry, [t.to_numpy() for t in reply.trajectories or []]
+    return entry, [t.to_numpy() for t in reply.trajectories or []], reply.recording
+
+
+def keep_recordings(run: Path, recordings: dict[tuple[str, str], str | None]) -> list[str]:
+    """Copy the evaluator's recordings into ``{run}/recordings/<workspace>__<planner>.mcap`` and list
+    them at the end of ``{run}/report.md``; the lines listed. One that is not on this host (a mesh
+    joined with --connect) is listed where the evaluator wrote it."""
+    import shutil
+
+    from services.record.recorder import recording_name
+
+    lines = []
+    for (ws, planner), path in recordings.items():
+        if path is None:
+            lines.append(f"- {ws}, {planner}: not recorded (the evaluator's log says why)")
+        elif Path(path).is_file():
+            dst = run / "recordings" / recording_name(ws, planner)
+            dst.parent.mkdir(exist_ok=True)
+            shutil.copyfile(path, dst)
+            lines.append(f"- {ws}, {planner}: [{dst.relative_to(run).as_posix()}]({dst.relative_to(run).as_posix()})")
+        else:
+            lines.append(f"- {ws}, {planner}: `{path}` on the evaluator's host")
+    if lines:
+        with open(run / "report.md", "a") as f:
+            f.write("\n".join(["", "## Recordings (Foxglove)", "",
+                                "The first test episodes of each planner, one MCAP file per planner and workspace: open one in "
+                                "Foxglove with the layout docs/foxglove/layout.json (docs/foxglove/README.md).", "", *lines, ""]))
+    return lines
 
 
 # -- the run -------------------------------------------------------------------------------------
@@ -542,7 +583,7 @@ def main(cfg, opts: Options) -> int:
             processes.up(cfg, list(opts.workspaces), timeout=opts.start_timeout_s, run_dir=run_dir, services=plan)
             say(", ".join(names))
         spaces = [Workspace(w, opts.data_dir) for w in ws_names]
-        entries, trajectories, maps = [], {}, {}
+        entries, trajectories, maps, recordings = [], {}, {}, {}
         session = open_session(cfg)
         try:
             for ws in spaces:
@@ -557,7 +598,7 @@ def main(cfg, opts: Options) -> int:
                                                       workspace=ws.name))
                 for planner in CORE_PLANNERS + tuple(p for p in opts.planners if p not in CORE_PLANNERS):
                     try:
-                        entry, traj = score(session, cfg, opts, ws.name, planner, stages)
+                        entry, traj, recording = score(session, cfg, opts, ws.name, planner, stages)
                     except (NoReply, RemoteError) as exc:
                         if planner in CORE_PLANNERS:
                             raise DemoError(f"scoring {planner} on {ws.name}: {exc}") from None
@@ -565,6 +606,8 @@ def main(cfg, opts: Options) -> int:
                         continue
                     entries.append(entry)
                     trajectories[(ws.name, planner)] = traj
+                    if opts.record_episodes:
+                        recordings[(ws.name, planner)] = recording
         finally:
             session.close()
         from services.evaluate import report
@@ -575,7 +618,9 @@ def main(cfg, opts: Options) -> int:
                                       about={"profile": profile.name, "seed": opts.seed, "train_seed": opts.train_seed,
                                              "episodes": opts.episodes, "step_limit": TEST_STEP_LIMIT,
                                              "data_dir": opts.data_dir})
-            say(f"{out / 'report.md'} ({Path(opts.runs_dir) / 'latest'} links it)")
+            kept = keep_recordings(out, recordings)
+            say(f"{out / 'report.md'} ({Path(opts.runs_dir) / 'latest'} links it)"
+                + (f"; {len(kept)} recordings in {out / 'recordings'}/" if kept else ""))
         print("\n" + report.table_i_markdown(entries), flush=True)
     except KeyboardInterrupt as exc:
         print(f"\ninterrupted ({exc or 'Ctrl-C'}): every finished artefact is kept; run the demo again to go on", flush=True)

@@ -11,7 +11,7 @@ import argparse
 import logging
 import sys
 
-from services.cli import demo, distill, embed, mesh, ranks, score, sim, train
+from services.cli import demo, distill, embed, mesh, ranks, score, sim, train, view
 from services.cli.common import Parser, UsageError, file_problem
 from services.mesh.config import MeshUnreachable
 
@@ -33,6 +33,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     ranks.add(sub)
     embed.add(sub)
     demo.add(sub, full("demo"))
+    view.add(sub)
     return p
 
 

@@ -198,6 +198,8 @@ class StudentPlanner:
     """replies after the first to one query (the first counts)"""
     temperature: float | None = None
     """the student's acting temperature (StudentActRequest); None: its own"""
+    last_probs: NDArray | None = field(default=None, repr=False)
+    """the last reply's ``probs`` (N, 13) for the states of the last ``act``, or None: what a recording shows"""
 
     def __post_init__(self):
         self.name = self.name or f"student:{self.student}"
@@ -214,7 +216,9 @@ class StudentPlanner:
         draws = episode_draws([s.episode for s in states], [s.step for s in states], salt=STUDENT_SALT)
         req = StudentActRequest(local_maps=obs.local_map, safe=NDArray.of(safe), temperature=self.temperature,
                                 draws=NDArray.of(draws))
-        return ask_planner(self, keys.STUDENT_ACT, req, states, name=self.student, workspace=self.workspace).actions
+        reply = ask_planner(self, keys.STUDENT_ACT, req, states, name=self.student, workspace=self.workspace)
+        self.last_probs = reply.probs  # a reference, not a copy: read only by a recorder (run_episodes' recorder=)
+        return reply.actions
 
 
 @dataclass
@@ -395,10 +399,45 @@ def _start_batches(sim: SpreadEpisodes, planner: Planner, episodes: int, seed: i
     return out
 
 
+def _rows(img, index: list[int]) -> np.ndarray | None:
+    """uint8 (len(index), H, W, 3) of an observation's images at ``index`` (a png one decoded)."""
+    if img is None:
+        return None
+    if img.format == "raw":
+        return img.array.to_numpy()[index]
+    import cv2
+
+    rgb = cv2.imdecode(np.frombuffer(img.png, dtype=np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    return rgb[None][[0] * len(index)]
+
+
+def _record_step(recorder, planner: Planner, order: dict[str, int], before: Observations, actions, after: Observations) -> None:
+    """Hand the recorder one step of the episodes it records: the images each saw where the planner
+    sees them (None for a kind it does not: the recorder's ``flush`` renders those), the action, the
+    planner's probabilities where it keeps them (``last_probs``) and the pose the step led to."""
+    index = [i for i, s in enumerate(before.states) if recorder.wants(order[s.episode])]
+    if not index:
+        return
+    fpv = _rows(before.fpv, index) if planner.observe.fpv else None
+    local_map = _rows(before.local_map, index) if planner.observe.local_map else None
+    probs = getattr(planner, "last_probs", None)
+    probs = None if probs is None else probs.to_numpy()
+    moved = {s.episode: s.pose for s in after.states}
+    for n, i in enumerate(index):
+        s = before.states[i]
+        recorder.step(order[s.episode], s, int(actions[i]), moved[s.episode], None if fpv is None else fpv[n],
+                      None if local_map is None else local_map[n], None if probs is None else probs[i])
+
+
+RECORD_FLUSH_STEPS = 10
+"""simulator steps between the recorder's renders of the images a planner does not see: one render
+call per this many steps instead of one per step (benchmarks/timings/bench_record.py)"""
+
+
 def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
                  prefix: str | None = None, progress=None, batch: int | None = None,
                  planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None,
-                 robot: str = "paper", stats: dict | None = None) -> list[dict]:
+                 robot: str = "paper", stats: dict | None = None, recorder=None) -> list[dict]:
     """Run ``episodes`` test episodes, stepped in batches of ``batch_size(planner.observe, batch)``;
     return one record per episode in episode order (see metrics.py).
 
@@ -408,6 +447,13 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
     with ``planner_backoff`` (none by default: the evaluator scores what answers), then raises
     ``PlannerFailed``; a simulator or oracle lost through the whole back-off raises ``ServiceLost``.
     ``robot`` runs the episodes (ResetRequest.robot); ``stats`` gets ``starts_redrawn``.
+
+    ``recorder`` (services/record/recorder.py ``EpisodeRecorder``, or anything with its hooks)
+    gets every step of the episodes it ``wants`` (its first ``episodes``), with both images: the
+    planner's own observation where it has them, else ``sim/{ws}/render`` at those poses with the
+    same robot, asked by the recorder's ``flush`` every ``RECORD_FLUSH_STEPS`` steps (only the
+    recorded episodes pay for it). Without one nothing here changes, and the records are the same
+    with and without it (tests/mesh/test_recording.py).
     """
     size = batch_size(planner.observe, batch)
     seen: set[str] = set()
@@ -416,6 +462,13 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
     if stats is not None:
         stats["starts_redrawn"] = sum(b.starts_redrawn for b in batches)
     starts = [s.pose for b in batches for s in b.states]
+    if recorder is not None:
+        recorder.begin(planner.name, seed, step_limit, robot, planner.observe)
+        order = {s.episode: k for k, s in enumerate(s for b in batches for s in b.states)}
+
+        def render(poses: np.ndarray, observe: ObserveSpec):
+            r = sim.render(RenderRequest(poses=NDArray.of(poses), observe=observe, robot=robot))
+            return (None if r.fpv is None else r.fpv.array.to_numpy()), (None if r.local_map is None else r.local_map.array.to_numpy())
     shortest = distances(session, workspace, starts, prefix, backoff, seen, robot)
     final: dict[str, EpisodeState] = {}
     trajectories = {s.episode: [s.pose] for b in batches for s in b.states}
@@ -439,12 +492,16 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
             if problem:  # checked here, where the answer arrives, so that the simulator is asked only valid steps
                 raise PlannerFailed(planner, t, step_limit, problem, "bad_planner")
             obs = sim.step(StepRequest(episodes=episode_ids, actions=[int(a) for a in actions], observe=planner.observe))
+            if recorder is not None:
+                _record_step(recorder, planner, order, sub, actions, obs)
             batches[j] = obs
             stepped = True
             for s in obs.states:
                 trajectories[s.episode].append(s.pose)
         if not stepped:
             break
+        if recorder is not None and (t + 1) % RECORD_FLUSH_STEPS == 0:
+            recorder.flush(render)
         if progress is not None:
             progress(1)
     for obs in batches:
@@ -460,18 +517,23 @@ def run_episodes(session, workspace: str, planner: Planner, episodes: int, seed:
             "collisions": s.collisions, "steps": s.step,
             "trajectory": [(p.x, p.y, p.psi) for p in trajectories[s.episode]],
         })
+    if recorder is not None:
+        recorder.flush(render)
+        for k, r in enumerate(records):
+            if recorder.wants(k):
+                recorder.end(k, r)
     return records
 
 
 def evaluate(session, workspace: str, planner: Planner, episodes: int, seed: int, step_limit: int = 50,
              prefix: str | None = None, progress=None, batch: int | None = None,
              planner_backoff: tuple[float, ...] = (), backoff: tuple[float, ...] | None = None,
-             robot: str = "paper") -> tuple[dict, list[dict]]:
+             robot: str = "paper", recorder=None) -> tuple[dict, list[dict]]:
     """Score a planner: the summary dict (the JSON of ``lmdpgn eval``) and the records (waiting
-    for lost services as ``run_episodes`` says)."""
+    for lost services as ``run_episodes`` says; ``recorder`` records the first episodes, as there)."""
     stats: dict = {}
     records = run_episodes(session, workspace, planner, episodes, seed, step_limit, prefix, progress, batch,
-                           planner_backoff, backoff, robot, stats)
+                           planner_backoff, backoff, robot, stats, recorder)
     summary = {"workspace": workspace, "planner": planner.name, **summarise(records), "seed": seed, "step_limit": step_limit,
                "robot": robot, "starts_redrawn": stats.get("starts_redrawn", 0)}
     return summary, records

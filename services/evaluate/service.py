@@ -5,8 +5,9 @@ student included) and the test episodes: the simulator's seeded starts, the same
 planner, ``step_limit`` steps (50), success within 0.25 m of the goal. The reply is the row of
 Table I (the fields of ``lmdpgn eval --json``), the path of a picture of the first episodes'
 trajectories (``{data_dir}/eval/{ws}/{planner}__seed{s}__n{episodes}__steps{limit}.png``) and,
-when asked, their poses. ``ppo:NAME``, a PPO model of the data folder (services/ppo), is run in
-this process.
+when asked, their poses and the path of an MCAP recording of the first ``record`` episodes
+beside the picture (``.mcap``; services/record, docs/foxglove/README.md). ``ppo:NAME``, a PPO
+model of the data folder (services/ppo), is run in this process.
 
 - The cost is checked before any work: at most ``MAX_EPISODES`` episodes (one reset of the
   simulator) and ``MAX_EPISODE_STEPS`` episodes x steps; the seed is at most ``MAX_SEED``, the
@@ -42,6 +43,7 @@ from services.evaluate.episodes import PlannerFailed, evaluate, fit_robot, make_
 from services.evaluate.pictures import MapView, Panel, draw_panels, episode_title
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import NoReply, RemoteError, Service, ServiceError, alive, ask, wait_for_signal
+from services.record.recorder import EpisodeRecorder
 
 log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
@@ -109,9 +111,10 @@ class Evaluator:
             raise ServiceError("bad_request", str(exc), "robot") from None
         log.info("scoring %s on %s: %d episodes, seed %d, %d steps", req.planner, workspace, req.episodes, req.seed,
                  req.step_limit)
+        recorder = EpisodeRecorder(self._path(req, workspace, ".mcap"), info, req.record) if req.record else None
         try:
             summary, records = evaluate(self.session, workspace, planner, req.episodes, req.seed, req.step_limit, self.prefix,
-                                        robot=req.robot)
+                                        robot=req.robot, recorder=recorder)
         except PlannerFailed as exc:
             raise ServiceError(exc.code, str(exc)) from None
         except NoReply as exc:
@@ -119,6 +122,9 @@ class Evaluator:
         except RemoteError as exc:
             code = "not_found" if exc.code.value == "not_found" else "not_ready"
             raise ServiceError(code, f"scoring {req.planner} on {workspace!r}: {exc}") from None
+        finally:
+            if recorder is not None:
+                recorder.close()
         if workspace not in self._seen:
             self._seen.add(workspace)
             self.on_new_workspace(workspace)
@@ -130,19 +136,25 @@ class Evaluator:
                                                      "mean_final_distance_m", "collisions_per_episode", "seed", "robot",
                                                      "starts_redrawn")},
                           picture=self._picture(view, req, workspace, records),
+                          recording=str(recorder.path.resolve()) if recorder is not None and recorder.written else None,
                           trajectories=[NDArray.of(np.asarray(r["trajectory"], dtype=np.float64))
                                         for r in records[:req.trajectories]] or None, ignored_replies=ignored)
+
+    def _path(self, req: ScoreRequest, workspace: str, suffix: str) -> Path:
+        """``{data_dir}/eval/{ws}/{planner}[__{robot}]__seed{s}__n{episodes}__steps{limit}{suffix}``: the
+        picture's (``.png``) and the recording's (``.mcap``)."""
+        slug = re.sub(r"[^A-Za-z0-9_.-]", "_", req.planner)
+        robot = "" if req.robot == "paper" else f"__{req.robot}"
+        return self.data_dir / "eval" / workspace / f"{slug}{robot}__seed{req.seed}__n{req.episodes}__steps{req.step_limit}{suffix}"
 
     def _picture(self, view: MapView, req: ScoreRequest, workspace: str, records: list[dict]) -> str | None:
         """Draw the first episodes; a picture that cannot be written is logged, not an error (the
         scores are the answer)."""
-        slug = re.sub(r"[^A-Za-z0-9_.-]", "_", req.planner)
-        robot = "" if req.robot == "paper" else f"__{req.robot}"
-        path = self.data_dir / "eval" / workspace / f"{slug}{robot}__seed{req.seed}__n{req.episodes}__steps{req.step_limit}.png"
+        path = self._path(req, workspace, ".png")
         panels = [Panel(np.asarray(r["trajectory"]), episode_title(f"{req.planner}, episode {i}", r))
                   for i, r in enumerate(records[:PICTURE_EPISODES])]
         try:
-            on = f"{workspace}, robot {req.robot}" if robot else workspace
+            on = workspace if req.robot == "paper" else f"{workspace}, robot {req.robot}"
             draw_panels(path, view, [panels], title=f"{req.planner} on {on}, seed {req.seed}")
         except (OSError, ValueError) as exc:
             log.warning("could not draw %s: %s", path, exc)

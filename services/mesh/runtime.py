@@ -154,6 +154,26 @@ def publish(session: zenoh.Session, endpoint: Endpoint, message: BaseModel, *, p
     session.put(endpoint.key(prefix, **params), encode(message))
 
 
+def subscribe(session: zenoh.Session, endpoint: Endpoint, callback: Callable[[BaseModel], object], *,
+              prefix: str | None = None, **params: str) -> zenoh.Subscriber:
+    """Call ``callback(message)`` for every sample on a publish endpoint's key, ``*`` for each
+    parameter not given, the sample decoded as the endpoint's model; one that does not decode is
+    skipped with a log line. Undeclare the returned subscriber before closing the session."""
+    if endpoint.kind != "publish" or endpoint.reply is None:
+        raise ValueError(f"{endpoint.template} is not a publish endpoint")
+    model = endpoint.reply
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            message = decode(sample.payload.to_bytes(), model)
+        except DecodeError as exc:
+            log.warning("%s: skipped a sample that is not a %s: %s", sample.key_expr, model.__name__, exc.message)
+            return
+        callback(message)
+
+    return session.declare_subscriber(endpoint.pattern(prefix, **params), on_sample)
+
+
 class Service:
     """One running service instance on the mesh."""
 
