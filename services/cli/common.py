@@ -205,7 +205,8 @@ def file_problem(exc: Exception) -> bool:
     from services.distill.store import StoreError
     from services.embedding.artefacts import ArtefactError
     from services.sim.maps import MapError
+    from services.sim.robot import RobotError
     from services.sim.workspaces import WorkspaceError
     from services.teacher.nnql import NNQLError
 
-    return isinstance(exc, (WorkspaceError, MapError, ArtefactError, NNQLError, StoreError))
+    return isinstance(exc, (WorkspaceError, MapError, RobotError, ArtefactError, NNQLError, StoreError))

@@ -65,19 +65,16 @@ def host(ws: Workspace, cache_dir: str | None = "data/geodesic") -> Hosted:
     return Hosted(ws=ws, field=dist, table=table)
 
 
-def robot_of(name: str, field: str = "robot") -> RobotProfile:
-    """A shipped robot profile by name (a path is not taken over the wire), or bad_request naming ``field``."""
-    names = robot_names()
-    if name not in names:
-        raise ServiceError("bad_request", f"robot {name!r} is not one of the shipped profiles: {', '.join(names)}", field)
-    return load_robot(name)
+def shipped_robots() -> dict[str, RobotProfile]:
+    """Every shipped robot profile by name, loaded once when a simulator starts: a profile file that
+    is wrong stops the start with its one sentence (``RobotError``), never a request later."""
+    return {name: load_robot(name) for name in robot_names()}
 
 
-def robot_infos() -> list[RobotInfo]:
-    """Every shipped robot profile, as ``InfoReply.robots`` describes it."""
+def robot_infos(robots: dict[str, RobotProfile]) -> list[RobotInfo]:
+    """The profiles as ``InfoReply.robots`` describes them."""
     out = []
-    for name in robot_names():
-        r = load_robot(name)
+    for name, r in robots.items():
         b, c, m = r.body, r.camera, r.local_map
         out.append(RobotInfo(name=name, radius_m=b.radius_m, motion=b.motion, tick_m=b.tick_m, rate_hz=b.rate_hz,
                              max_v_mps=b.max_v_mps, max_omega_radps=b.max_omega_radps, camera_height_m=c.height_m,
@@ -196,8 +193,17 @@ def _episode_error(exc: episodes.EpisodeError) -> ServiceError:
 class Simulator:
     """Handlers for every hosted workspace."""
 
-    def __init__(self, hosted: dict[str, Hosted]):
+    def __init__(self, hosted: dict[str, Hosted], robots: dict[str, RobotProfile] | None = None):
         self.hosted = hosted
+        self.robots = shipped_robots() if robots is None else robots
+        self._robot_infos = robot_infos(self.robots)
+
+    def robot_of(self, name: str, field: str = "robot") -> RobotProfile:
+        """A profile this simulator ships, by name (a path is not taken over the wire), or bad_request naming ``field``."""
+        robot = self.robots.get(name)
+        if robot is None:
+            raise ServiceError("bad_request", f"robot {name!r} is not one of the shipped profiles: {', '.join(self.robots)}", field)
+        return robot
 
     def _get(self, workspace: str) -> Hosted:
         h = self.hosted.get(workspace)
@@ -212,12 +218,12 @@ class Simulator:
             grid=NDArray.of(ws.occupancy) if req.include_grid else None, goal=ws.goal,
             goal_radius_m=motion.SUCCESS_RADIUS_M, start_distance_m=ws.start_distance, free_bbox=ws.free_bbox(),
             robot_radius_m=ROBOT_RADIUS_M, step_m=STEP_M, eval_step_limit=EVAL_STEP_LIMIT,
-            train_step_limit=TRAIN_STEP_LIMIT, local_map_radius_m=LOCAL_MAP_RADIUS_M, robots=robot_infos(),
+            train_step_limit=TRAIN_STEP_LIMIT, local_map_radius_m=LOCAL_MAP_RADIUS_M, robots=self._robot_infos,
         )
 
     def reset(self, req: ResetRequest, workspace: str) -> Observations:
         h = self._get(workspace)
-        robot = robot_of(req.robot)
+        robot = self.robot_of(req.robot)
         check_png(req.observe, req.count)
         check_images(req.observe, req.count, "count", robot)
         start = None if req.starts is None else np.array([[p.x, p.y, p.psi] for p in req.starts])
@@ -252,7 +258,7 @@ class Simulator:
                 first = h.table.get(req.episodes[0])
             except episodes.EpisodeError as exc:
                 raise _episode_error(exc) from None
-        robot = load_robot(first.robot)
+        robot = self.robots[first.robot]
         check_images(req.observe, len(req.episodes), "episodes", robot)
         with h.lock:
             try:
@@ -274,7 +280,7 @@ class Simulator:
         if not np.isfinite(poses).all():
             raise ServiceError("bad_request", "poses must be finite", "poses")
         spec = req.observe
-        robot = robot_of(req.robot)
+        robot = self.robot_of(req.robot)
         check_png(spec, poses.shape[0])
         check_images(spec, poses.shape[0], "poses", robot)
         check_within(h.ws, poses, "poses")
@@ -335,9 +341,10 @@ def main(cfg: MeshConfig, workspaces: list[str]) -> int:
         ws = load_workspace(name)
         hosted[ws.name] = host(ws)
         log.info("hosting %s (%s, %d x %d cells)", ws.name, ws.kind, *ws.shape)
+    sim = Simulator(hosted)  # a wrong robot profile stops the start here, before the mesh sees it
     session = open_session(cfg)
     with Service(session, "sim", prefix=cfg.prefix) as svc:
-        serve_simulator(svc, Simulator(hosted))
+        serve_simulator(svc, sim)
         wait_for_signal()
     return 0
 

@@ -130,3 +130,15 @@ def test_a_rolling_map_draws_only_what_is_in_line_of_sight_now(simulator):
     rolled = obs.local_map.array.to_numpy()
     shown = rolled.any(axis=3)
     assert np.array_equal(rolled[shown], full[shown])  # every pixel drawn is one a 360-degree sensor sees now
+
+
+def test_a_wrong_shipped_profile_stops_the_simulator_at_its_start_not_at_a_request(tmp_path, monkeypatch):
+    from services.sim import robot as robot_module
+    from services.sim.robot import ROBOT_DIR, RobotError
+
+    for name in ("paper", "lidar_270"):
+        (tmp_path / f"{name}.yaml").write_text((ROBOT_DIR / f"{name}.yaml").read_text())
+    (tmp_path / "broken.yaml").write_text((ROBOT_DIR / "paper.yaml").read_text() + "rolling_map: 3\n")
+    monkeypatch.setattr(robot_module, "ROBOT_DIR", tmp_path)
+    with pytest.raises(RobotError, match="broken.yaml: rolling_map must be true or false"):
+        Simulator({"apartment": host(load_workspace("apartment"), cache_dir=None)})
