@@ -139,6 +139,9 @@ class Options:
     """reports go to {runs_dir}/<timestamp>/, {runs_dir}/latest links the newest"""
     planners: tuple[str, ...] = ()
     """planners scored besides random, teacher, student:mlp and oracle (e.g. a foreign student:NAME)"""
+    robots: tuple[str, ...] = ()
+    """robot profiles (``lmdpgn sim robots``) on which random, teacher, student and oracle are scored
+    again, nothing retrained; the report gains one table per profile"""
     keep: bool = False
     """leave the services running"""
     verbose: bool = False
@@ -158,6 +161,16 @@ class Options:
 _seed = whole_number(0, 2**63 - 1)
 
 
+def robot_name(text: str) -> str:
+    """``--robot``: a shipped profile's name (argparse prints the one sentence, exit 2)."""
+    from services.sim.robot import shipped_name
+
+    try:
+        return shipped_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``demo`` subcommand's flags (the mesh flags are the CLI's)."""
     p.add_argument("--profile", choices=sorted(PROFILES), default="default",
@@ -170,6 +183,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "command varies them all (default 0); give each seed its own --data-dir")
     p.add_argument("--planner", nargs="+", default=[], metavar="P", help="more planners to score, e.g. student:NAME of a "
                    "foreign student already on the mesh")
+    p.add_argument("--robot", nargs="+", default=[], metavar="NAME", type=robot_name,
+                   help="robot profiles (`lmdpgn sim robots`) to score random, teacher, student and oracle on as well, "
+                        "nothing retrained: one more table per profile in the report")
     p.add_argument("--data-dir", help="models, data sets and training runs (default: the profile's, data or data/PROFILE)")
     p.add_argument("--run-dir", default="run", help="pid files and logs of the services (default run)")
     p.add_argument("--runs-dir", default="runs", help="reports: RUNS/<timestamp>/ and RUNS/latest (default runs)")
@@ -183,6 +199,7 @@ def options_from_args(a: argparse.Namespace) -> Options:
     return Options(profile=PROFILES[a.profile], workspaces=tuple(a.workspace or ()), episodes=a.episodes, seed=a.seed,
                    train_seed=a.train_seed,
                    data_dir=a.data_dir or "", run_dir=a.run_dir, runs_dir=a.runs_dir, planners=tuple(a.planner),
+                   robots=tuple(r for r in getattr(a, "robot", []) if r != "paper"),
                    keep=a.keep, verbose=bool(getattr(a, "verbose", False)),
                    record_episodes=getattr(a, "record_episodes", RECORDED_EPISODES))
 
@@ -460,20 +477,24 @@ def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cf
         ws.curve(run)
 
 
-def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Stages) -> tuple[dict, list, str | None]:
+def score(session, cfg, opts: Options, workspace: str, planner: str, stages: Stages,
+          robot: str = "paper") -> tuple[dict, list, str | None]:
     """One planner through ``eval/{ws}/score``: (the ``eval --json`` entry, its first trajectories, the
-    path of its recording on the evaluator's host or None)."""
+    path of its recording on the evaluator's host or None). Another robot than the paper's adds
+    ``robot`` and ``starts_redrawn`` to the entry and records nothing."""
     from protocol import keys
     from protocol.evaluate import ScoreRequest
     from services.evaluate.episodes import JSON_FIELDS
     from services.mesh.runtime import ask
 
-    with stages.stage(f"{workspace}: score {planner}") as say:
+    other = robot != "paper"
+    with stages.stage(f"{workspace}: score {planner}" + (f" on {robot}" if other else "")) as say:
         req = ScoreRequest(planner=planner, episodes=opts.episodes, seed=opts.seed, step_limit=TEST_STEP_LIMIT,
-                           fpv_size=opts.profile.fpv_size, trajectories=PICTURE_STARTS, record=opts.record_episodes)
+                           fpv_size=opts.profile.fpv_size, trajectories=0 if other else PICTURE_STARTS,
+                           record=0 if other else opts.record_episodes, robot=robot)
         reply = ask(session, keys.EVAL_SCORE, req, timeout=3600.0, prefix=cfg.prefix, workspace=workspace)
         entry = {**reply.model_dump(mode="json", exclude={"trajectories"}), "step_limit": TEST_STEP_LIMIT}
-        entry = {k: entry[k] for k in JSON_FIELDS}
+        entry = {k: entry[k] for k in JSON_FIELDS + (("robot", "starts_redrawn") if other else ())}
         lo, hi = entry["success_ci95"]
         say(f"success {100 * entry['success_rate']:5.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]  SPL {entry['spl']:.3f}  "
             f"({entry['episodes']} episodes)")
@@ -608,6 +629,12 @@ def main(cfg, opts: Options) -> int:
                     trajectories[(ws.name, planner)] = traj
                     if opts.record_episodes:
                         recordings[(ws.name, planner)] = recording
+                for robot in opts.robots:
+                    for planner in CORE_PLANNERS:
+                        try:
+                            entries.append(score(session, cfg, opts, ws.name, planner, stages, robot)[0])
+                        except (NoReply, RemoteError) as exc:
+                            raise DemoError(f"scoring {planner} on {ws.name} with robot {robot}: {exc}") from None
         finally:
             session.close()
         from services.evaluate import report

@@ -51,13 +51,10 @@ def floats(text: str, n: int, usage: str) -> tuple[float, ...]:
 
 
 def robot_name(text: str) -> str:
-    """A shipped robot profile's name (``lmdpgn sim robots``)."""
-    from services.sim.robot import robot_names
+    """A shipped robot profile's name (``lmdpgn sim robots``), the same check as the demo's ``--robot``."""
+    from services.demo import robot_name as shipped
 
-    names = robot_names()
-    if text not in names:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a shipped robot profile: {', '.join(names)} (`lmdpgn sim robots`)")
-    return text
+    return shipped(text)
 
 
 def planner_name(text: str) -> str:

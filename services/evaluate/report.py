@@ -219,6 +219,11 @@ def write_report(runs_dir: str | Path, entries: Sequence[Mapping], *, maps: Mapp
     run = new_run_dir(runs_dir, now)
     entries = [dict(e) for e in entries]
     _write_text(run / "report.json", json.dumps(entries, indent=2) + "\n")
+    robots = {}
+    for e in entries:
+        if e.get("robot", "paper") != "paper":
+            robots.setdefault(e["robot"], []).append(e)
+    entries = [e for e in entries if e.get("robot", "paper") == "paper"]
     maps, trajectories, about = maps or {}, trajectories or {}, dict(about or {})
     planners = planners_in(entries)
 
@@ -254,6 +259,15 @@ def write_report(runs_dir: str | Path, entries: Sequence[Mapping], *, maps: Mapp
            "Our workspaces, not HM3D: the paper's rows are three HM3D scenes in Habitat-Sim, ours are this project's "
            "built-in workspaces, paired by row only. Its numbers are achievement rates in %, without intervals.", "",
            paper_beside_markdown(entries), ""]
+    if robots:
+        md += ["## Other robots", "",
+               "The same artefacts, nothing retrained, on the same seeded starts with another robot profile's body, motion "
+               "and sensors (docs/design.md §13); the oracle plans for each body. A start the body does not fit is drawn "
+               "again (counted).", ""]
+        for robot, those in robots.items():
+            redrawn = ", ".join(f"{ws} {next(e['starts_redrawn'] for e in those if e['workspace'] == ws)}"
+                                for ws in workspaces_in(those))
+            md += [f"### {robot}", "", table_i_markdown(those), "", f"Starts drawn again: {redrawn}.", ""]
     if pictures:
         md += ["## Trajectories (the paper's Fig. 2)", "",
                "The red dot is the start, the blue curve the path, the green circle the goal area; one row per start, "

@@ -25,7 +25,7 @@ from protocol.oracle import (
 )
 from protocol.sim import InfoRequest
 from services.core import geodesic
-from services.core.body import PAPER, Body, of_info
+from services.core.body import PAPER, Body, fit_raster, of_info
 from services.core.grid import Workspace, first_outside, from_info
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import (
@@ -122,6 +122,9 @@ class Oracle:
             raise ServiceError("bad_request", f"robot {robot!r} is not one the simulator of {workspace!r} ships: {names}", "robot")
         if body.radius_m == PAPER.radius_m:
             return body, field
+        # the body's bumper raster is built with its field, on the first request (the evaluator's distances,
+        # before its first step): building it inside a planner's first best_action cost that call a second
+        fit_raster(ws, body.radius_m)
         return body, geodesic.distance_field(ws, cache_dir=self.cache_dir, radius_m=body.radius_m)
 
     def distance(self, req: DistanceRequest, workspace: str) -> DistanceReply:

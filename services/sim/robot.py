@@ -280,6 +280,14 @@ _CACHE: dict[str, RobotProfile] = {}
 _LOCK = threading.Lock()
 
 
+def shipped_name(text: str) -> str:
+    """``text`` when it names a shipped profile; else ``RobotError``, one sentence listing them."""
+    names = robot_names()
+    if text not in names:
+        raise RobotError(f"{text!r} is not a shipped robot profile: {', '.join(names)} (`lmdpgn sim robots`)")
+    return text
+
+
 def robot_names() -> list[str]:
     """The shipped profiles' names, ``DEFAULT_ROBOT`` first, then the others by name."""
     names = sorted(p.stem for p in ROBOT_DIR.glob("*.yaml"))

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import itertools
 import os
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from protocol.limits import PLANNER_CALL_TIMEOUT_S
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import Service
+from services.mesh.runtime import Service, wait_for
 from services.sim.service import Simulator, host, serve_simulator
 from services.sim.workspaces import load_workspace
 
@@ -20,6 +24,23 @@ def sim(router, mesh_cfg):
     with Service(open_session(mesh_cfg), "sim", prefix=mesh_cfg.prefix) as svc:
         serve_simulator(svc, simulator)
         yield simulator
+
+
+@contextmanager
+def scoring_services(client, mesh_cfg: MeshConfig, data_dir: Path, planner_timeout_s: float = PLANNER_CALL_TIMEOUT_S):
+    """The oracle and the evaluator (data folder ``data_dir``) beside the test's simulator, as their
+    ``main`` functions wire them; yields (session, prefix, cfg, data_dir, evaluator's Service) once
+    all three are live."""
+    from services.evaluate.service import Evaluator, serve_evaluator
+    from services.oracle.service import Oracle, serve_oracle
+
+    with ExitStack() as stack:
+        oracle_svc = stack.enter_context(Service(open_session(mesh_cfg), "oracle", prefix=mesh_cfg.prefix))
+        serve_oracle(oracle_svc, Oracle(oracle_svc.session, mesh_cfg.prefix, cache_dir=None))
+        eval_svc = stack.enter_context(Service(open_session(mesh_cfg), "evaluate", prefix=mesh_cfg.prefix))
+        serve_evaluator(eval_svc, Evaluator(eval_svc.session, mesh_cfg.prefix, data_dir, planner_timeout_s=planner_timeout_s))
+        wait_for(client, ["sim", "oracle", "evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
+        yield SimpleNamespace(session=client, prefix=mesh_cfg.prefix, cfg=mesh_cfg, data_dir=data_dir, evaluator=eval_svc)
 
 
 @pytest.fixture(scope="module")

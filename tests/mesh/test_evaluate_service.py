@@ -13,7 +13,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -26,10 +25,10 @@ from protocol.evaluate import ScoreRequest
 from protocol.mesh import HealthRequest
 from protocol.student import StudentActReply, StudentActRequest
 from services.evaluate.episodes import JSON_FIELDS, STABLE_FIELDS, OraclePlanner, RandomPlanner, StudentPlanner, evaluate
-from services.evaluate.service import MAX_EPISODE_STEPS, MAX_EPISODES, Evaluator, serve_evaluator
+from services.evaluate.service import MAX_EPISODE_STEPS, MAX_EPISODES
 from services.mesh.config import open_session
-from services.mesh.runtime import RemoteError, Service, alive, ask, wait_for
-from services.oracle.service import Oracle, serve_oracle
+from services.mesh.runtime import RemoteError, alive, ask
+from tests.mesh.conftest import scoring_services
 
 WS = "apartment"
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,16 +39,8 @@ PLANNER_TIMEOUT_S = 1.5
 @pytest.fixture
 def mesh(sim, router, client, mesh_cfg, tmp_path):
     """oracle and evaluator on the test's mesh (the simulator comes from conftest's ``sim``)."""
-    oracle_session = open_session(mesh_cfg)
-    oracle_svc = Service(oracle_session, "oracle", prefix=mesh_cfg.prefix)
-    serve_oracle(oracle_svc, Oracle(oracle_session, mesh_cfg.prefix, cache_dir=None))
-    eval_session = open_session(mesh_cfg)
-    eval_svc = Service(eval_session, "evaluate", prefix=mesh_cfg.prefix)
-    serve_evaluator(eval_svc, Evaluator(eval_session, mesh_cfg.prefix, tmp_path, planner_timeout_s=PLANNER_TIMEOUT_S))
-    wait_for(client, ["sim", "oracle", "evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
-    yield SimpleNamespace(session=client, prefix=mesh_cfg.prefix, cfg=mesh_cfg, data_dir=tmp_path, evaluator=eval_svc)
-    eval_svc.close()
-    oracle_svc.close()
+    with scoring_services(client, mesh_cfg, tmp_path, planner_timeout_s=PLANNER_TIMEOUT_S) as mesh:
+        yield mesh
 
 
 def score(mesh, timeout: float = 120.0, workspace: str = WS, **fields):

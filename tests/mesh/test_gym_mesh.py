@@ -10,7 +10,6 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,12 +18,9 @@ from protocol import keys
 from protocol.evaluate import ScoreRequest
 from protocol.sim import ObserveSpec
 from services.evaluate.episodes import STABLE_FIELDS, evaluate, make_planner
-from services.evaluate.service import Evaluator, serve_evaluator
 from services.gym.env import PointNavEnv, PointNavVectorEnv
-from services.mesh.config import open_session
-from services.mesh.runtime import RemoteError, Service, ask, wait_for
-from services.oracle.service import Oracle, serve_oracle
-from tests.mesh.conftest import one_router_per_module
+from services.mesh.runtime import RemoteError, ask
+from tests.mesh.conftest import one_router_per_module, scoring_services
 
 WS = "apartment"
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,16 +30,8 @@ mesh_cfg, router = one_router_per_module("gym")
 @pytest.fixture
 def mesh(sim, router, client, mesh_cfg, tmp_path):
     """oracle and evaluator (data folder ``tmp_path``) beside conftest's simulator."""
-    oracle_session = open_session(mesh_cfg)
-    oracle_svc = Service(oracle_session, "oracle", prefix=mesh_cfg.prefix)
-    serve_oracle(oracle_svc, Oracle(oracle_session, mesh_cfg.prefix, cache_dir=None))
-    eval_session = open_session(mesh_cfg)
-    eval_svc = Service(eval_session, "evaluate", prefix=mesh_cfg.prefix)
-    serve_evaluator(eval_svc, Evaluator(eval_session, mesh_cfg.prefix, tmp_path))
-    wait_for(client, ["sim", "oracle", "evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
-    yield SimpleNamespace(session=client, prefix=mesh_cfg.prefix, cfg=mesh_cfg, data_dir=tmp_path)
-    eval_svc.close()
-    oracle_svc.close()
+    with scoring_services(client, mesh_cfg, tmp_path) as mesh:
+        yield mesh
 
 
 def policy(safe, t: int) -> int:

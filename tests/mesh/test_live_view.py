@@ -19,12 +19,11 @@ from protocol.codec import encode
 from protocol.common import Pose
 from protocol.evaluate import ScoreRequest
 from protocol.sim import InfoRequest, PoseUpdate
-from services.evaluate.service import Evaluator, serve_evaluator
 from services.mesh.config import open_session
-from services.mesh.runtime import Service, ask, subscribe, wait_for
-from services.oracle.service import Oracle, serve_oracle
+from services.mesh.runtime import ask, subscribe
 from services.record import channels as fx
 from services.record.live import LiveView, recording_channels, replay
+from tests.mesh.conftest import scoring_services
 from tests.unit.record.test_live import WAIT_S, FoxgloveClient, decode_pose
 
 WS = "apartment"
@@ -34,16 +33,8 @@ EPISODES = 3
 @pytest.fixture
 def mesh(sim, router, client, mesh_cfg, tmp_path):
     """oracle and evaluator on the test's mesh (the simulator comes from conftest's ``sim``)."""
-    oracle_session = open_session(mesh_cfg)
-    oracle_svc = Service(oracle_session, "oracle", prefix=mesh_cfg.prefix)
-    serve_oracle(oracle_svc, Oracle(oracle_session, mesh_cfg.prefix, cache_dir=None))
-    eval_session = open_session(mesh_cfg)
-    eval_svc = Service(eval_session, "evaluate", prefix=mesh_cfg.prefix)
-    serve_evaluator(eval_svc, Evaluator(eval_session, mesh_cfg.prefix, tmp_path))
-    wait_for(client, ["sim", "oracle", "evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
-    yield SimpleNamespace(session=client, prefix=mesh_cfg.prefix, cfg=mesh_cfg, data_dir=tmp_path)
-    eval_svc.close()
-    oracle_svc.close()
+    with scoring_services(client, mesh_cfg, tmp_path) as mesh:
+        yield mesh
 
 
 @pytest.fixture

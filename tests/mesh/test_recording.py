@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -24,12 +23,11 @@ from protocol.evaluate import ScoreRequest
 from protocol.sim import InfoRequest, ObserveSpec, RenderReply, RenderRequest
 from protocol.student import StudentActReply, StudentActRequest
 from services.evaluate.episodes import OraclePlanner, StudentPlanner, evaluate, fit_robot
-from services.evaluate.service import Evaluator, serve_evaluator
 from services.mesh.config import open_session
-from services.mesh.runtime import Service, ask, wait_for
-from services.oracle.service import Oracle, serve_oracle
+from services.mesh.runtime import ask
 from services.record import channels as ch
 from services.record.recorder import EpisodeRecorder
+from tests.mesh.conftest import scoring_services
 from tests.unit.record.mcap_read import read
 
 WS = "apartment"
@@ -49,16 +47,9 @@ SCHEMAS = {
 @pytest.fixture
 def mesh(sim, router, client, mesh_cfg, tmp_path):
     """oracle and evaluator on the test's mesh (the simulator comes from conftest's ``sim``)."""
-    oracle_session = open_session(mesh_cfg)
-    oracle_svc = Service(oracle_session, "oracle", prefix=mesh_cfg.prefix)
-    serve_oracle(oracle_svc, Oracle(oracle_session, mesh_cfg.prefix, cache_dir=None))
-    eval_session = open_session(mesh_cfg)
-    eval_svc = Service(eval_session, "evaluate", prefix=mesh_cfg.prefix)
-    serve_evaluator(eval_svc, Evaluator(eval_session, mesh_cfg.prefix, tmp_path / "data"))
-    wait_for(client, ["sim", "oracle", "evaluate"], timeout=10.0, prefix=mesh_cfg.prefix)
-    yield SimpleNamespace(session=client, prefix=mesh_cfg.prefix, cfg=mesh_cfg, data_dir=tmp_path / "data", tmp=tmp_path)
-    eval_svc.close()
-    oracle_svc.close()
+    with scoring_services(client, mesh_cfg, tmp_path / "data") as mesh:
+        mesh.tmp = tmp_path
+        yield mesh
 
 
 class ProbStudent:

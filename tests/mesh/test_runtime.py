@@ -193,4 +193,4 @@ def test_closed_service_leaves_liveliness(router, client, mesh_cfg):
 
 def test_encode_of_a_valid_request_is_plain_msgpack(mesh_cfg):
     raw = msgpack.unpackb(encode(_valid()))
-    assert raw == {"schema_version": 1, "poses": [{"x": 1.0, "y": -2.0, "psi": 0.0}]}
+    assert raw == {"schema_version": 1, "poses": [{"x": 1.0, "y": -2.0, "psi": 0.0}], "robot": "paper"}

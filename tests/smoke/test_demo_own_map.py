@@ -21,9 +21,9 @@ FILE = f"tests/data/workspaces/{WS}.yaml"
 
 
 @pytest.mark.timeout(DEMO_TIMEOUT_S + 120)
-def test_the_quick_profile_on_a_workspace_file_reports_it_by_its_stem(demo, tmp_path):
+def test_the_quick_profile_on_a_workspace_file_reports_it_by_its_stem_with_a_table_per_robot(demo, tmp_path):
     shutil.copytree(Path(__file__).resolve().parents[1] / "data", tmp_path / "tests" / "data")  # the paths as in the repository
-    d = demo("--workspace", FILE)
+    d = demo("--workspace", FILE, "--robot", "small_holonomic")
     code = d.wait(DEMO_TIMEOUT_S)
     out = d.output
     assert code == 0, out
@@ -37,9 +37,11 @@ def test_the_quick_profile_on_a_workspace_file_reports_it_by_its_stem(demo, tmp_
     run = tmp_path / "runs" / "latest"
     entries = json.loads((run / "report.json").read_text())
     assert {e["planner"] for e in entries} == PLANNERS and {e["workspace"] for e in entries} == {WS}, entries
+    assert {e.get("robot", "paper") for e in entries} == {"paper", "small_holonomic"}, entries
     md = (run / "report.md").read_text()
     assert [ln for ln in md.splitlines() if ln.startswith(f"| {WS} | ")], md
-    for needle in ("Random (%)", "NNQL teacher (%)", "MLP student (%)", "Oracle (%)", f"![{WS}](trajectories_{WS}.png)"):
+    for needle in ("Random (%)", "NNQL teacher (%)", "MLP student (%)", "Oracle (%)", f"![{WS}](trajectories_{WS}.png)",
+                   "### small_holonomic"):
         assert needle in md, needle
 
     data = tmp_path / "data"

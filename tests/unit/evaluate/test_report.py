@@ -166,3 +166,15 @@ def test_map_view_reads_an_info_reply():
     assert m.extent == (-1.0, 5.0, 2.0, 6.0) and m.name == "room" and (m.grid == v.grid).all()
     with pytest.raises(ValueError):
         MapView.from_info(info.model_copy(update={"grid": None}))
+
+
+def test_other_robots_get_a_table_each_and_stay_out_of_table_i(tmp_path):
+    holo = [{**entry("apartment", p, r), "robot": "small_holonomic", "starts_redrawn": 0}
+            for p, r in (("random", 0.1), ("teacher", 0.04), ("student:mlp", 1.0), ("oracle", 1.0))]
+    run = write_report(tmp_path, ENTRIES + holo)
+    md = (run / "report.md").read_text()
+    table_i = md.split("## Table I (ours): goal achievement rate")[1].split("##")[0]
+    assert "| 4.0 [0.0, 14.0]" not in table_i  # the teacher's 4 % on the other robot is not Table I's
+    other = md.split("### small_holonomic")[1]
+    assert "| apartment |" in other and "| 4.0 [0.0, 14.0]" in other and "Starts drawn again: apartment 0." in other
+    assert len(json.loads((run / "report.json").read_text())) == len(ENTRIES) + len(holo)
