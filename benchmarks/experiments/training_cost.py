@@ -5,7 +5,8 @@ free floor, from the reports of finished demos (`lmdpgn demo ... --runs-dir R`),
 
 Training time of a workspace = its embedding, teacher, distill and student stages (the scores and
 the mesh's start and stop left out); free floor = its free cells x the cell area. Several reports
-of one workspace give several points (other training seeds, other loads on the machine). The page
+of one workspace give several points (other training seeds, other loads on the machine); a workspace
+whose artefacts a run partly reused is left out of that run. The page
 has the table, a least-squares line (a fixed part and seconds per m^2) and a picture.
 """
 
@@ -39,8 +40,8 @@ def main() -> int:
         head, entries = load(folder)
         for ws in sorted({e["workspace"] for e in entries}, key=[e["workspace"] for e in entries].index):
             parts = {s: head["stages"].get(f"{ws}: {s}", (0.0, ""))[0] for s in STAGES}
-            if not any(parts.values()):
-                continue  # its artefacts were reused: nothing was trained in this run
+            if any(head["stages"].get(f"{ws}: {s}", (0.0, ""))[1].startswith("reused") for s in STAGES):
+                continue  # an artefact of an earlier run was reused: this run's time is only part of the cost
             rows.append({"workspace": ws, "train_seed": head.get("train_seed", "?"), "free_m2": free_area_m2(ws),
                          "seconds": sum(parts.values()), **parts})
     with page.results_page(a.out, TITLE, "benchmarks.experiments.training_cost") as out:
@@ -79,7 +80,7 @@ def _plot(rows: list[dict], fixed: float, slope: float, path: Path) -> None:
         ax.plot(x, (fixed + slope * x) / 60, color="tab:gray", linestyle="--", label=f"{fixed / 60:.1f} min + {slope:.2f} s per m^2")
         ax.legend()
     ax.set_xlabel("free floor (m^2)")
-    ax.set_ylabel("training time (min): embedding, teacher, distill, student")
+    ax.set_ylabel("training time (min)")
     ax.set_title("lmdpgn demo on this machine, per workspace")
     fig.tight_layout()
     fig.savefig(path)

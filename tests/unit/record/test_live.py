@@ -26,6 +26,7 @@ from protocol.sim import PoseUpdate
 from services.cli.main import main
 from services.record import channels as fx
 from services.record.live import LiveView, ReplayError, recording_channels, replay
+from tests.unit.record.mcap_read import _fields
 
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 """the protocol's name in its specification, then the name foxglove-sdk's server answers to"""
@@ -106,27 +107,7 @@ class FoxgloveClient:
 def fields(buf: bytes) -> dict[int, list]:
     """A protobuf message's fields by number: varints as int, fixed64 and fixed32 as bytes, the rest as bytes."""
     out: dict[int, list] = {}
-    i = 0
-
-    def varint() -> int:
-        nonlocal i
-        value = shift = 0
-        while True:
-            b = buf[i]
-            i += 1
-            value |= (b & 0x7F) << shift
-            shift += 7
-            if b < 0x80:
-                return value
-
-    while i < len(buf):
-        key = varint()
-        number, wire = key >> 3, key & 7
-        if wire == 0:
-            value = varint()
-        else:
-            n = {1: 8, 5: 4}.get(wire) or varint()
-            value, i = buf[i:i + n], i + n
+    for number, _wire, value in _fields(buf):
         out.setdefault(number, []).append(value)
     return out
 
