@@ -142,6 +142,12 @@ def observe(h: Hosted, name: str, poses: np.ndarray, states: list[EpisodeState],
             memories: list | None = None) -> Observations:
     """The observations of a snapshot: its states and their images (rendered without the lock)."""
     rng = np.random.default_rng(noise_seed)
+    if memories and not spec.local_map:
+        # a rolling map remembers every pose's scan, also those whose map nobody asked to see (the
+        # evaluator resets big batches without images and renders their first maps apart)
+        sensor = robot.local_map
+        scans = localmap.render_local_map(h.ws, poses, size=spec.local_map_size, sensor=sensor)
+        rolling.mark(h.ws, memories, poses, scans, localmap.sensor_pitch_m(sensor, spec.local_map_size))
     return Observations(
         workspace=name,
         states=states,

@@ -142,3 +142,14 @@ def test_a_wrong_shipped_profile_stops_the_simulator_at_its_start_not_at_a_reque
     monkeypatch.setattr(robot_module, "ROBOT_DIR", tmp_path)
     with pytest.raises(RobotError, match="broken.yaml: rolling_map must be true or false"):
         Simulator({"apartment": host(load_workspace("apartment"), cache_dir=None)})
+
+
+def test_a_rolling_map_remembers_the_start_scan_of_a_reset_that_renders_no_images(simulator):
+    quiet = ObserveSpec(fpv=False, local_map=False)
+    maps = ObserveSpec(fpv=False)
+    a = simulator.reset(ResetRequest(count=4, seed=11, robot="lidar_270_rolling", tag="qa", observe=quiet), "apartment")
+    b = simulator.reset(ResetRequest(count=4, seed=11, robot="lidar_270_rolling", tag="qb", observe=maps), "apartment")
+    acts = [int(np.flatnonzero(s.safe[1:])[0]) + 1 for s in a.states]
+    after_a = simulator.step(StepRequest(episodes=[s.episode for s in a.states], actions=acts, observe=maps), "apartment")
+    after_b = simulator.step(StepRequest(episodes=[s.episode for s in b.states], actions=acts, observe=maps), "apartment")
+    assert np.array_equal(after_a.local_map.array.to_numpy(), after_b.local_map.array.to_numpy())
