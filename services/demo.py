@@ -161,18 +161,9 @@ class Options:
 _seed = whole_number(0, 2**63 - 1)
 
 
-def robot_name(text: str) -> str:
-    """``--robot``: a shipped profile's name (argparse prints the one sentence, exit 2)."""
-    from services.sim.robot import shipped_name
-
-    try:
-        return shipped_name(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The ``demo`` subcommand's flags (the mesh flags are the CLI's)."""
+def add_arguments(p: argparse.ArgumentParser, robot_type=str) -> None:
+    """The ``demo`` subcommand's flags (the mesh flags are the CLI's); ``robot_type`` checks a ``--robot``
+    name (the CLI's ``robot_name``)."""
     p.add_argument("--profile", choices=sorted(PROFILES), default="default",
                    help="; ".join(f"{name}: {prof.about}" for name, prof in PROFILES.items()))
     p.add_argument("--workspace", nargs="+", help="workspaces to train and score (default: the profile's)")
@@ -183,7 +174,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "command varies them all (default 0); give each seed its own --data-dir")
     p.add_argument("--planner", nargs="+", default=[], metavar="P", help="more planners to score, e.g. student:NAME of a "
                    "foreign student already on the mesh")
-    p.add_argument("--robot", nargs="+", default=[], metavar="NAME", type=robot_name,
+    p.add_argument("--robot", nargs="+", default=[], metavar="NAME", type=robot_type,
                    help="robot profiles (`lmdpgn sim robots`) to score random, teacher, student and oracle on as well, "
                         "nothing retrained: one more table per profile in the report")
     p.add_argument("--data-dir", help="models, data sets and training runs (default: the profile's, data or data/PROFILE)")

@@ -51,10 +51,13 @@ def floats(text: str, n: int, usage: str) -> tuple[float, ...]:
 
 
 def robot_name(text: str) -> str:
-    """A shipped robot profile's name (``lmdpgn sim robots``), the same check as the demo's ``--robot``."""
-    from services.demo import robot_name as shipped
+    """A shipped robot profile's name (``lmdpgn sim robots``)."""
+    from services.sim.robot import shipped_name
 
-    return shipped(text)
+    try:
+        return shipped_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def planner_name(text: str) -> str:

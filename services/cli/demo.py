@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from services.cli.common import mesh_args, mesh_config
+from services.cli.common import mesh_args, mesh_config, robot_name
 
 
 def run_demo(a):
@@ -18,6 +18,6 @@ def add(sub, full: bool) -> None:
     if full:
         from services import demo
 
-        demo.add_arguments(s)
+        demo.add_arguments(s, robot_type=robot_name)
     mesh_args(s)
     s.set_defaults(fn=run_demo)

@@ -23,8 +23,8 @@ from services.evaluate.report import (
     write_report,
 )
 
-PAPER_TEX = Path(__file__).resolve().parents[3].parent / "shared" / "paper" / "lmd-pgn.tex"
-"""shared/ lies beside the checkout, here and in CI"""
+PAPER_TEX = Path(__file__).resolve().parents[2] / "data" / "paper" / "table_i.tex"
+"""the paper's Table I, copied from its .tex source into the repository (a clean clone has no shared/)"""
 NOW = dt.datetime(2026, 12, 12, 11, 22, 45)
 
 
@@ -66,8 +66,6 @@ def trajectories() -> dict:
 
 
 def test_paper_table_is_parsed_from_the_tex_and_equals_the_constant():
-    if not PAPER_TEX.is_file():
-        pytest.skip(f"{PAPER_TEX} is not on this machine")
     assert paper_table(PAPER_TEX.read_text()) == PAPER_TABLE_I
 
 
