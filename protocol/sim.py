@@ -17,6 +17,7 @@ from protocol.actions import NUM_ACTIONS
 from protocol.common import FloatPair, FloatQuad, Image, Message, NDArray, Pose, RobotName, Value
 from protocol.limits import (
     MAX_BATCH,
+    MAX_COORDINATE_M,
     MAX_EPISODES,
     MAX_IMAGE_BATCH_BYTES,
     MAX_SEED,
@@ -99,6 +100,10 @@ class ResetRequest(Message):
     step_limit: int = Field(50, ge=1, le=MAX_STEP_LIMIT, description="steps before the episode ends unsuccessful")
     starts: list[Pose] | None = Field(None, max_length=MAX_EPISODES,
                                       description="explicit start poses (world frame); else drawn from the start-distance range")
+    start_distance: list[Annotated[float, Field(ge=0.0, le=MAX_COORDINATE_M)]] | None = Field(
+        None, min_length=2, max_length=2,
+        description="[low, high] geodesic metres from the goal for the drawn starts, in place of the workspace's "
+                    "start_distance_m (a trainer's starts near the goal); a range with no reachable start is bad_request")
     observe: ObserveSpec = Field(default_factory=ObserveSpec)
     tag: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.]+$",
                             description="namespaces the episode ids, so that clients using the same seed do not replace "
@@ -113,6 +118,11 @@ class ResetRequest(Message):
     def _starts_match(self) -> "ResetRequest":
         if self.starts is not None and len(self.starts) != self.count:
             raise ValueError(f"starts has {len(self.starts)} poses but count is {self.count}")
+        if self.start_distance is not None:
+            if self.starts is not None:
+                raise ValueError("give starts or start_distance, not both")
+            if self.start_distance[0] > self.start_distance[1]:
+                raise ValueError(f"start_distance {self.start_distance} must be [low, high] with low <= high")
         return self
 
 

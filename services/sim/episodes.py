@@ -53,6 +53,8 @@ MAX_LIVE = 10_000
 KEEP_FINISHED_S = 600.0
 MAX_REDRAWS = 1000
 """draws per start at most for a body other than the paper's"""
+MAX_SAMPLERS = 8
+"""start-distance ranges whose candidate cells a table keeps (the workspace's own and a few trainers')"""
 
 
 class EpisodeError(Exception):
@@ -162,6 +164,8 @@ class EpisodeTable:
     def _sampler(self, dist_range) -> StartSampler:
         key = tuple(float(v) for v in (self.ws.start_distance if dist_range is None else dist_range))
         if key not in self._samplers:
+            if len(self._samplers) >= MAX_SAMPLERS:  # a client's ranges must not grow the table without bound
+                del self._samplers[next(iter(self._samplers))]
             self._samplers[key] = StartSampler(self.ws, self.field, key)
         return self._samplers[key]
 
@@ -219,7 +223,10 @@ class EpisodeTable:
         self.last_redrawn = 0
         if start is None:
             sampler = self._sampler(dist_range)
-            starts = np.concatenate([self._draw(sampler, g, body, field) for g in rngs])
+            try:
+                starts = np.concatenate([self._draw(sampler, g, body, field) for g in rngs])
+            except RuntimeError as exc:  # a range so thin that the bounded draw found too few starts
+                raise InvalidRequest(str(exc)) from None
         else:
             starts = np.asarray(start, dtype=np.float64)
             if starts.shape == (3,):

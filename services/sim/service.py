@@ -238,17 +238,19 @@ class Simulator:
         with h.lock:
             try:
                 eps = h.table.reset(req.count, req.seed, req.step_limit, start=start, tag=req.tag, first=req.first,
-                                    body=robot.body, robot=robot.name)
+                                    body=robot.body, robot=robot.name,
+                                    dist_range=None if req.start_distance is None else tuple(req.start_distance))
                 redrawn = h.table.last_redrawn
                 if robot.rolling_map:
                     for e in eps:
                         e.memory = rolling.new_memory(h.ws)
             except episodes.InvalidRequest as exc:
-                raise ServiceError("bad_request", str(exc), "starts" if start is not None else None) from None
+                field = "starts" if start is not None else "start_distance" if req.start_distance else None
+                raise ServiceError("bad_request", str(exc), field) from None
             except episodes.EpisodeError as exc:
                 raise _episode_error(exc) from None
             except ValueError as exc:  # an empty start-distance range
-                raise ServiceError("bad_request", str(exc)) from None
+                raise ServiceError("bad_request", str(exc), "start_distance" if req.start_distance else None) from None
             poses, rows = snapshot(eps, None)
         # masks and images depend on the poses alone: made after the lock, so that steps go on
         states = states_of(poses, rows, bodies.safe_mask(h.ws, robot.body, poses))

@@ -76,8 +76,10 @@ class MeshEnv:
     def _spec(self, fpv_size: int) -> ObserveSpec:
         return ObserveSpec(fpv=True, fpv_size=fpv_size, local_map=False)
 
-    def reset(self, n, seed, step_limit, fpv_size) -> Batch:
-        return batch_of(self.sim.reset(ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec(fpv_size), tag=TAG)))
+    def reset(self, n, seed, step_limit, fpv_size, start_distance=None) -> Batch:
+        near = None if start_distance is None else list(start_distance)
+        return batch_of(self.sim.reset(ResetRequest(count=n, seed=seed, step_limit=step_limit, observe=self._spec(fpv_size), tag=TAG,
+                                                    start_distance=near)))
 
     def step(self, ids, actions, fpv_size) -> Batch:
         return batch_of(self.sim.step(StepRequest(episodes=list(ids), actions=[int(a) for a in actions], observe=self._spec(fpv_size))))

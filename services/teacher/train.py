@@ -25,6 +25,7 @@ epsilon-greedy over the safe actions (theta_o included when safe), epsilon linea
 ``eps_start`` to ``eps_end`` over the first ``eps_fraction`` of the episodes, then constant. The
 number of episodes, and with it the decay, scales with the workspace: ``episodes_per_m2`` times
 its free area, clipped to [``min_episodes``, ``max_episodes``], unless ``episodes`` is given.
+``goal_share`` of the rounds (0 by default) start within one episode's reach of the goal.
 
 Checkpoints
 -----------
@@ -50,7 +51,7 @@ from typing import ClassVar, Literal, NamedTuple, NotRequired, Protocol, TypedDi
 import numpy as np
 
 from protocol import keys
-from protocol.actions import NUM_ACTIONS
+from protocol.actions import NUM_ACTIONS, STEP_M
 from services.core.seeds import training_reset_seed
 from services.teacher.nnql import NNQL, NNQLConfig, NNQLError
 
@@ -69,12 +70,17 @@ class Config:
     """with episodes 0: episodes per square metre of free space (docs/decisions.md)"""
     min_episodes: int = 10_000
     """with episodes 0: at least this many"""
-    max_episodes: int = 40_000
-    """with episodes 0: at most this many (about 5 CPU minutes through the mesh here)"""
+    max_episodes: int = 120_000
+    """with episodes 0: at most this many, so that 250 per m^2 hold up to 480 m^2 (about 13 CPU minutes
+    through the mesh here; docs/results/real-maps.md measures what the former 40,000 cost)"""
     parallel: int = 128
     """episodes stepped together, one mesh call per step for all of them"""
     step_limit: int = 4
     """steps per training episode (the paper's setup)"""
+    goal_share: float = 0.0
+    """share of the rounds whose episodes start within ``step_limit`` x 0.5 m (geodesic) of the goal, the
+    reach of one training episode; 0: every start from the workspace's range, as the paper. Starts
+    drawn over the whole floor land that near the goal at a share that falls as 1 / free area."""
     h: float = 0.2
     """NNQL bandwidth: a state farther than h (L2, embedding units) from every centre is a new centre"""
     k: int = 2
@@ -110,6 +116,7 @@ class Config:
     RANGES: ClassVar[dict[str, tuple[float, float]]] = {
         "seed": (0, 2**63 - 1), "episodes": (0, 10_000_000), "episodes_per_m2": (0, 100_000),
         "min_episodes": (1, 10_000_000), "max_episodes": (1, 10_000_000), "parallel": (1, 1024), "step_limit": (1, 10_000),
+        "goal_share": (0, 1),
         "h": (1e-6, 100), "k": (1, 64), "alpha": (0, 1), "gamma": (0, 1), "eps_start": (0, 1), "eps_end": (0, 1),
         "eps_fraction": (0, 1), "success_bonus": (-100, 100), "collision_penalty": (-100, 100), "fpv_size": (16, 224),
         "checkpoint_s": (0.1, 86_400), "threads": (1, 256)}
@@ -156,7 +163,8 @@ class TeacherEnv(Protocol):
     embedding_model: str
     """run name of the FPV embedding the states come from (stored in the teacher's metadata)"""
 
-    def reset(self, n: int, seed: int, step_limit: int, fpv_size: int) -> Batch: ...
+    def reset(self, n: int, seed: int, step_limit: int, fpv_size: int,
+              start_distance: tuple[float, float] | None = None) -> Batch: ...
     def step(self, ids: list[str], actions: np.ndarray, fpv_size: int) -> Batch: ...
     def embed(self, images: np.ndarray) -> np.ndarray: ...
     def reward(self, before: np.ndarray, after: np.ndarray) -> np.ndarray: ...
@@ -169,6 +177,12 @@ def planned_episodes(config: Config, free_area_m2: float) -> int:
     n = int(np.clip(round(config.episodes_per_m2 * free_area_m2), config.min_episodes, config.max_episodes))
     rounds = min(math.ceil(n / config.parallel), max(1, config.max_episodes // config.parallel))  # never past max_episodes
     return int(rounds * config.parallel)
+
+
+def goal_round(config: Config, round_index: int) -> bool:
+    """Whether round ``round_index`` starts near the goal: ``goal_share`` of the rounds, spread evenly."""
+    share = config.goal_share
+    return math.floor((round_index + 1) * share) > math.floor(round_index * share)
 
 
 def epsilon(config: Config, episodes_done: int, total: int) -> float:
@@ -288,7 +302,8 @@ def train(config: Config, env: TeacherEnv, resume: bool = False, stop: threading
             n = min(config.parallel, total - done_episodes)
             eps = epsilon(config, done_episodes, total)
             t = time.monotonic()
-            b = env.reset(n, training_reset_seed(config.seed, round_index), config.step_limit, config.fpv_size)
+            near = (0.0, config.step_limit * STEP_M) if goal_round(config, round_index) else None
+            b = env.reset(n, training_reset_seed(config.seed, round_index), config.step_limit, config.fpv_size, near)
             times["sim"] += time.monotonic() - t
             t = time.monotonic()
             states = np.array(env.embed(b.fpv), dtype=np.float32)  # rows are replaced in place below

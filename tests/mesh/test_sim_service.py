@@ -129,6 +129,32 @@ def test_two_resets_with_the_same_seed_give_identical_observations_step_by_step(
         np.testing.assert_array_equal(a.local_map.array.to_numpy(), b.local_map.array.to_numpy())
 
 
+def test_start_distance_draws_every_start_within_that_geodesic_range_of_the_goal(mesh, mesh_cfg):
+    from services.core import geodesic
+
+    ws = load_workspace(WS)
+    obs = _reset(mesh, mesh_cfg, count=64, seed=7, start_distance=[0.0, 2.0], observe=ObserveSpec(fpv=False, local_map=False))
+    d = geodesic.geodesic_distance(ws, geodesic.distance_field(ws), _poses(obs))
+    assert (d <= 2.0).all() and (d > 0.0).all()
+    default = _reset(mesh, mesh_cfg, count=64, seed=7, observe=ObserveSpec(fpv=False, local_map=False))
+    assert (geodesic.geodesic_distance(ws, geodesic.distance_field(ws), _poses(default)) > 2.0).any()
+
+
+def test_a_start_distance_range_with_no_reachable_start_is_bad_request_naming_it(mesh, mesh_cfg):
+    with pytest.raises(RemoteError) as info:
+        _reset(mesh, mesh_cfg, count=1, seed=8, start_distance=[500.0, 600.0])
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "start_distance")
+    assert "500" in info.value.error.message
+    assert _reset(mesh, mesh_cfg, count=1, seed=8).states  # and the simulator goes on
+
+
+def test_a_start_distance_with_low_above_high_is_bad_request_naming_it(mesh, mesh_cfg):
+    raw = to_wire(ResetRequest(count=1, seed=9))
+    raw["start_distance"] = [3.0, 1.0]
+    err = _raw_error(mesh, _key(keys.SIM_RESET, mesh_cfg), raw)
+    assert err.code == ErrorCode.bad_request and "start_distance" in err.message
+
+
 def test_stepping_an_unknown_episode_is_not_found_naming_episodes_and_the_next_request_is_answered(mesh, mesh_cfg):
     obs = _reset(mesh, mesh_cfg, count=1, seed=3, observe=ObserveSpec(fpv=False, local_map=False))
     with pytest.raises(RemoteError) as info:

@@ -64,6 +64,7 @@ class Corridor:
 
     def __init__(self) -> None:
         self.episodes: dict[str, list[int]] = {}  # id -> [cell, steps, step_limit, done]
+        self.start_distances: list[tuple[float, float] | None] = []  # each reset's range, in order
 
     def _batch(self, ids: list[str]) -> Batch:
         e = np.array([self.episodes[i] for i in ids], dtype=np.int64).reshape(-1, 4)
@@ -73,9 +74,11 @@ class Corridor:
                      collided=np.zeros(len(ids), bool),
                      fpv=np.broadcast_to(cells[:, None, None, None], (len(ids), 1, 1, 3)).astype(np.uint8))
 
-    def reset(self, n: int, seed: int, step_limit: int, fpv_size: int) -> Batch:
+    def reset(self, n: int, seed: int, step_limit: int, fpv_size: int, start_distance=None) -> Batch:
         self.episodes.clear()
-        starts = np.random.default_rng(seed).integers(1, CELLS, n)
+        self.start_distances.append(start_distance)
+        farthest = CELLS - 1 if start_distance is None else min(CELLS - 1, int(start_distance[1] / CELL_M))
+        starts = np.random.default_rng(seed).integers(1, farthest + 1, n)
         ids = [f"{seed}/{j}" for j in range(n)]
         for i, c in zip(ids, starts):
             self.episodes[i] = [int(c), 0, step_limit, 0]
@@ -187,6 +190,26 @@ def test_planned_episodes_scale_with_free_area_clipped_then_rounded_to_whole_rou
     c = Config(episodes=0, episodes_per_m2=150.0, min_episodes=10_000, max_episodes=40_000, parallel=128)
     n = planned_episodes(c, area_m2)
     assert n % 128 == 0 and scaled <= n < scaled + 128
+
+
+def test_by_default_no_round_starts_near_the_goal_and_every_reset_uses_the_workspace_s_range(tmp_path):
+    env = Corridor()
+    train.train(config(tmp_path), env)
+    assert env.start_distances == [None] * 12
+
+
+def test_goal_share_of_the_rounds_start_within_one_episode_s_reach_of_the_goal_spread_evenly(tmp_path):
+    env = Corridor()
+    train.train(config(tmp_path, goal_share=0.25, step_limit=2), env)
+    near = [i for i, r in enumerate(env.start_distances) if r is not None]
+    assert near == [3, 7, 11]
+    assert {env.start_distances[i] for i in near} == {(0.0, 2 * 0.5)}
+
+
+@pytest.mark.parametrize("share", [0.0, 0.1, 0.25, 0.5, 1.0])
+def test_goal_round_picks_the_share_of_rounds_it_is_given(share):
+    picked = sum(train.goal_round(Config(goal_share=share), r) for r in range(1000))
+    assert picked == round(1000 * share)
 
 
 def test_planned_episodes_never_exceed_max_episodes():
