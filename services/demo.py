@@ -288,9 +288,20 @@ def embedding_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> b
             and fpv.meta.get("seed", 0) == train_seed and lmd.meta.get("seed", 0) == train_seed)
 
 
-def teacher_matches(ws: Workspace, train_seed: int = 0) -> bool:
-    """A finished teacher exists, was trained with ``train_seed`` and on the FPV embedding on disk now."""
+def teacher_config(profile: Profile, ws: Workspace, train_seed: int = 0):
+    """The teacher's training config of this profile, workspace and seed."""
+    from services.teacher import train as teacher_train
+
+    return dataclasses.replace(teacher_train.Config(workspace=ws.name, data_dir=ws.data_dir, seed=train_seed,
+                                                    fpv_size=profile.fpv_size), **dict(profile.teacher_overrides))
+
+
+def teacher_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> bool:
+    """A finished teacher exists, trained on the FPV embedding on disk now and with the settings this
+    demo would train it with (seed, budget, starts near the goal, NNQL), so that a changed default
+    retrains it; where files went and how often it checkpointed do not count."""
     from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+    from services.teacher import train as teacher_train
     from services.teacher.nnql import NNQL, NNQLError
 
     try:
@@ -298,8 +309,11 @@ def teacher_matches(ws: Workspace, train_seed: int = 0) -> bool:
         fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
     except (NNQLError, ArtefactError, FileNotFoundError, OSError):
         return False
+    ignored = {"workspace", *teacher_train.RESUME_MAY_CHANGE}
+    want = {k: v for k, v in dataclasses.asdict(teacher_config(profile, ws, train_seed)).items() if k not in ignored}
+    saved = meta.get("config", {})
     return (bool(meta.get("finished")) and meta.get("embedding_model") == fpv.meta.get("run_name")
-            and meta.get("config", {}).get("seed", 0) == train_seed)
+            and all(saved.get(k, teacher_train.ABSENT_MEANT.get(k)) == v for k, v in want.items()))
 
 
 def lmd_run(ws: Workspace) -> str | None:
@@ -410,7 +424,6 @@ def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cf
     from services.embedding import train_fpv, train_lmd
     from services.mesh.retry import ServiceLost
     from services.teacher import jobs as teacher_jobs
-    from services.teacher import train as teacher_train
 
     where = dict(workspace=ws.name, data_dir=ws.data_dir, seed=train_seed)
     try:
@@ -429,11 +442,10 @@ def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cf
                 r = embedding_jobs.invariance(session, ws.name, profile.invariance_places, noise=False, prefix=cfg.prefix)
                 say(f"phi agrees across 12 headings at {100 * r['agree_rate']:.1f}% of {r['places']} places")
         with stages.stage(f"{ws.name}: teacher") as say:
-            if teacher_matches(ws, train_seed):
+            if teacher_matches(profile, ws, train_seed):
                 say(f"reused {ws.teacher} (trained on the classifier on disk)")
             else:
-                config = dataclasses.replace(teacher_train.Config(**where, fpv_size=profile.fpv_size),
-                                             **dict(profile.teacher_overrides))
+                config = teacher_config(profile, ws, train_seed)
                 log.info("training the teacher of %s: %s", ws.name, config)
                 r = _job(teacher_jobs.train_teacher(session, config, cfg.prefix, show_progress=False),
                          f"the teacher of {ws.name}")

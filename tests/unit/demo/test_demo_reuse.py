@@ -65,3 +65,52 @@ def test_a_data_set_of_another_seed_is_stale(ws, monkeypatch):
     profile = demo.PROFILES["default"]
     assert demo.kd_state(profile, ws, train_seed=0) == "fresh"
     assert demo.kd_state(profile, ws, train_seed=1) == "stale"
+
+
+# -- the teacher ------------------------------------------------------------------------------------
+
+@pytest.fixture
+def teacher_ws(tmp_path, monkeypatch):
+    """A workspace folder whose FPV classifier is run ``fpv-run`` (its file stood in for)."""
+    from services.embedding import artefacts
+
+    class Fpv:
+        meta = {"run_name": "fpv-run"}
+
+    monkeypatch.setattr(artefacts, "load_artefact", lambda *a, **k: Fpv)
+    return demo.Workspace(WS, str(tmp_path))
+
+
+def _save_teacher(w, **config):
+    import dataclasses
+
+    from services.teacher.nnql import NNQL
+
+    saved = {**dataclasses.asdict(demo.teacher_config(demo.PROFILES["default"], w)), **config}
+    saved = {k: v for k, v in saved.items() if v is not None}
+    NNQL().save(w.teacher, {"finished": True, "embedding_model": "fpv-run", "config": saved})
+
+
+def test_a_teacher_trained_with_the_demo_s_settings_is_reused(teacher_ws):
+    _save_teacher(teacher_ws)
+    assert demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_trained_in_another_data_folder_with_the_same_settings_is_reused(teacher_ws):
+    _save_teacher(teacher_ws, data_dir="/elsewhere", checkpoint_s=5.0, threads=2)
+    assert demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_of_another_budget_is_trained_again(teacher_ws):
+    _save_teacher(teacher_ws, max_episodes=40_000)
+    assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_saved_before_starts_near_the_goal_existed_is_trained_again(teacher_ws):
+    _save_teacher(teacher_ws, goal_share=None)  # absent from its config: it trained with none
+    assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_of_another_seed_is_trained_again(teacher_ws):
+    _save_teacher(teacher_ws, seed=1)
+    assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)

@@ -192,9 +192,9 @@ def test_planned_episodes_scale_with_free_area_clipped_then_rounded_to_whole_rou
     assert n % 128 == 0 and scaled <= n < scaled + 128
 
 
-def test_by_default_no_round_starts_near_the_goal_and_every_reset_uses_the_workspace_s_range(tmp_path):
+def test_with_goal_share_0_every_reset_uses_the_workspace_s_range_as_the_paper(tmp_path):
     env = Corridor()
-    train.train(config(tmp_path), env)
+    train.train(config(tmp_path, goal_share=0.0), env)
     assert env.start_distances == [None] * 12
 
 
