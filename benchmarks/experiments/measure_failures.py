@@ -5,7 +5,8 @@ any planners, through the running mesh (`make up`, or a mesh of the demo's data 
 
 The test starts are the evaluator's (``--seed``, 0 as the demo's table); each planner is scored in
 this process by the code ``lmdpgn eval`` uses. A failure that ends within a metre of the goal got
-there and did not finish (each move is 0.5 m, success is within 0.25 m); one far away was lost.
+there and did not finish (each move is 0.5 m, success is within 0.25 m); one far away was lost,
+either going round in one place (``looping``) or still on its way (``wandering``).
 What it prints is also written as a results page (``--out``, default docs/results/measure_failures.md).
 """
 
@@ -25,6 +26,22 @@ TITLE = "Where failed test episodes end"
 
 BINS_M = (0.5, 1.0, 2.0)
 """upper edges of the final-distance bins, metres (the last bin is everything beyond)"""
+NEAR_M = 1.0
+"""a failure that ends nearer than this got to the goal and did not finish"""
+LOOP_STEPS, LOOP_RADIUS_M = 20, 1.0
+"""a failure farther away whose last LOOP_STEPS positions all lie within LOOP_RADIUS_M of their mean
+went round in one place (a loop or an oscillation); else it was still on its way (wandering)"""
+
+
+def failure_kind(record: dict) -> str:
+    """``near``, ``looping`` or ``wandering`` for a failed episode's record (its final geodesic distance,
+    metres, and its trajectory, world frame)."""
+    if record["final_distance_m"] < NEAR_M:
+        return "near"
+    xy = np.asarray(record["trajectory"], dtype=np.float64)[-LOOP_STEPS:, :2]
+    if len(xy) >= LOOP_STEPS and np.hypot(*(xy - xy.mean(axis=0)).T).max() <= LOOP_RADIUS_M:
+        return "looping"
+    return "wandering"
 
 
 def main() -> int:
@@ -44,11 +61,16 @@ def main() -> int:
             d = np.array([r["final_distance_m"] for r in records if not r["success"]])
             edges = (0.0, *BINS_M, np.inf)
             counts = {f"{lo:g}-{hi:g} m": int(((d >= lo) & (d < hi)).sum()) for lo, hi in zip(edges, edges[1:])}
+            failed = [r for r in records if not r["success"]]
+            kinds = {k: sum(failure_kind(r) == k for r in failed) for k in ("near", "looping", "wandering")}
             row = {"workspace": a.workspace, "planner": name, "success_rate": summary["success_rate"], "failures": int(len(d)),
-                   "failures_by_final_distance": counts, "failure_median_m": float(np.median(d)) if len(d) else None}
+                   "failures_by_final_distance": counts, "failure_median_m": float(np.median(d)) if len(d) else None,
+                   "failures_by_kind": kinds,
+                   "failure_start_median_m": float(np.median([r["shortest_path_m"] for r in failed])) if failed else None}
             print(json.dumps(row) if a.json else
                   f"{a.workspace} {name}: success {100 * row['success_rate']:.1f}%, {len(d)} failures ending at "
-                  + ", ".join(f"{k}: {v}" for k, v in counts.items()), flush=True)
+                  + ", ".join(f"{k}: {v}" for k, v in counts.items())
+                  + "; " + ", ".join(f"{k} {v}" for k, v in kinds.items()), flush=True)
     return 0
 
 
