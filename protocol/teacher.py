@@ -5,7 +5,11 @@ from __future__ import annotations
 from pydantic import Field, model_validator
 
 from protocol.common import Image, Message, NDArray
-from protocol.limits import MAX_BATCH, MAX_TEACHER_PAIRS
+from protocol.limits import MAX_BATCH, MAX_TEACHER_PAIRS, MAX_TEMPERATURE
+from protocol.student import ACT_TEMPERATURE
+
+TEACHER_ACT_TEMPERATURE = ACT_TEMPERATURE
+"""T of the teacher's acts when a request names none: the students' (chosen on the house and the office)"""
 
 
 class RanksRequest(Message):
@@ -30,8 +34,21 @@ class RanksReply(Message):
 
 
 class ActRequest(RanksRequest):
-    pass
+    """The teacher's action at each state: drawn from its rank targets t (``RanksReply.targets``) by
+    the students' rule (protocol/student.py ``StudentActRequest``) with t in place of p: T = 0 is the
+    safe action of highest Q (the paper's greedy NNQL policy); T > 0 draws with probability
+    proportional to t^(1/T). A greedy memoryless policy repeats itself where nearby places look alike,
+    and near the goal on open floor it went round the goal in a fixed cycle (docs/decisions.md)."""
+
+    temperature: float | None = Field(
+        None, ge=0.0, le=MAX_TEMPERATURE,
+        description=f"T: 0 the greedy safe action, else drawn with probability proportional to t^(1/T); omitted: "
+                    f"{TEACHER_ACT_TEMPERATURE}")
+    draws: NDArray | None = Field(
+        None, description="float64 (N,) uniform numbers in [0, 1), one per state, as StudentActRequest.draws; unused at "
+                          "T = 0; omitted: the teacher draws its own")
 
 
 class ActReply(Message):
-    actions: list[int] = Field(description="greedy safe action per state, robot frame")
+    actions: list[int] = Field(description="safe action per state, robot frame, 0..12 (0 where no action is safe): the "
+                                           "greedy one at T = 0, else drawn")

@@ -61,6 +61,8 @@ NO_IMAGES = ObserveSpec(fpv=False, local_map=False)
 
 STUDENT_SALT = 31
 """keys the uniform draws that the evaluator hands a student (services/core/draws.py)"""
+TEACHER_SALT = 37
+"""keys those it hands the teacher (never the student's: the two planners do not share draws)"""
 
 MAX_BATCH = 256
 """episodes per step call at most (the simulator takes 1024; 256 is as fast here, bench_sim.py)"""
@@ -154,7 +156,9 @@ class OraclePlanner:
 
 @dataclass
 class TeacherPlanner:
-    """The NNQL teacher's greedy safe action from first-person images (``teacher/{ws}/act``)."""
+    """The NNQL teacher's action from first-person images (``teacher/{ws}/act``): drawn at its own
+    temperature with draws derived from each episode and step, so that a score does not depend on
+    batching or retries; ``temperature`` 0 asks for the greedy one (the paper's)."""
 
     session: object
     workspace: str
@@ -166,6 +170,8 @@ class TeacherPlanner:
     """seconds to wait for each answer"""
     ignored_replies: int = 0
     """replies after the first to one query (the first counts)"""
+    temperature: float | None = None
+    """the teacher's acting temperature (ActRequest); None: its own"""
 
     def __post_init__(self):
         if self.observe is None:
@@ -177,7 +183,8 @@ class TeacherPlanner:
 
     def act(self, states, obs, index):
         safe = np.array([s.safe for s in states], dtype=bool)
-        req = ActRequest(images=obs.fpv, safe=NDArray.of(safe))
+        draws = episode_draws([s.episode for s in states], [s.step for s in states], salt=TEACHER_SALT)
+        req = ActRequest(images=obs.fpv, safe=NDArray.of(safe), temperature=self.temperature, draws=NDArray.of(draws))
         return ask_planner(self, keys.TEACHER_ACT, req, states, workspace=self.workspace).actions
 
 

@@ -1,7 +1,8 @@
 """The teacher on the mesh: ``teacher/{ws}/ranks`` and ``teacher/{ws}/act``.
 
 A request carries a batch of states, as 600-dim FPV embeddings or as first-person images (the
-teacher then asks ``embed/{ws}/fpv``), and their safe masks (robot frame). The model of a
+teacher then asks ``embed/{ws}/fpv``), and their safe masks (robot frame). ``act`` draws from the
+rank targets at T = 0.2 unless the request says otherwise (T = 0: greedy; protocol/teacher.py). The model of a
 workspace is ``{data_dir}/models/{ws}/teacher.npz`` (written by ``lmdpgn train teacher``), read
 on first use and again whenever the file changes, so that a teacher trained while the service
 runs is served without a restart. Wiring only: the logic is nnql.py and ranks.py.
@@ -10,6 +11,7 @@ runs is served without a restart. Wiring only: the logic is nnql.py and ranks.py
 from __future__ import annotations
 
 import logging
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,8 @@ from protocol.actions import NUM_ACTIONS
 from protocol.common import NDArray
 from protocol.embedding import FpvEmbedRequest
 from protocol.limits import MAX_BATCH, MAX_TEACHER_PAIRS
-from protocol.teacher import ActReply, ActRequest, RanksReply, RanksRequest
+from protocol.teacher import TEACHER_ACT_TEMPERATURE, ActReply, ActRequest, RanksReply, RanksRequest
+from services.core.draws import choose
 from services.core.reloading import FileCache
 from services.mesh.config import MeshConfig, open_session
 from services.mesh.runtime import (
@@ -44,6 +47,8 @@ class Teacher:
         self.prefix = prefix
         self._files: FileCache[tuple[NNQL, dict]] = FileCache()
         self.on_new_workspace = lambda name: None
+        self.rng = np.random.default_rng()
+        self._rng_lock = threading.Lock()
 
     def model(self, workspace: str) -> tuple[NNQL, dict]:
         path = teacher_path(self.data_dir, workspace)
@@ -103,9 +108,23 @@ class Teacher:
                           targets=NDArray.of(rank_targets(r).astype(np.float32)))
 
     def act(self, req: ActRequest, workspace: str) -> ActReply:
+        temperature = TEACHER_ACT_TEMPERATURE if req.temperature is None else req.temperature
+        n = check_array(req.safe, "safe", "bool", ("N", NUM_ACTIONS), n=(1, MAX_BATCH)).shape[0]
+        draws = None
+        if req.draws is not None:
+            draws = check_array(req.draws, "draws", "float64", (n,), why=", one per state")
+            if not np.all((draws >= 0) & (draws < 1)):
+                raise ServiceError("bad_request", "draws must lie in [0, 1)", "draws")
         nnql, meta = self.model(workspace)
         x, safe = self._states(req, workspace, nnql, meta)
-        return ActReply(actions=best_safe_action(nnql.q_values(x), safe).tolist())
+        q = nnql.q_values(x)
+        if temperature == 0:
+            return ActReply(actions=best_safe_action(q, safe).tolist())
+        if draws is None:
+            with self._rng_lock:  # a Generator is not safe to share between worker threads
+                draws = self.rng.random(n)
+        actions, _ = choose(rank_targets(safe_ranks(q, safe)), safe, temperature, draws)
+        return ActReply(actions=actions.tolist())
 
 
 def serve_teacher(svc: Service, teacher: Teacher) -> None:

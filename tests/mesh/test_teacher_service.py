@@ -103,8 +103,8 @@ def one_row_table(mesh, row: np.ndarray, n: int = 8, **kw) -> NNQL:
     return write_teacher(mesh, centres, np.tile(np.asarray(row, np.float32), (n, 1)), **kw)
 
 
-def states_request(states: np.ndarray, safe: np.ndarray, cls=RanksRequest):
-    return cls(states=NDArray.of(states), safe=NDArray.of(safe))
+def states_request(states: np.ndarray, safe: np.ndarray, cls=RanksRequest, **fields):
+    return cls(states=NDArray.of(states), safe=NDArray.of(safe), **fields)
 
 
 def masks(n: int, seed: int = 2) -> np.ndarray:
@@ -156,7 +156,7 @@ def test_act_answers_the_best_safe_action(mesh):
     safe[2, 7:] = False
     safe[3] = False
     safe[3, [0, 3]] = True
-    reply = teacher_ask(mesh, keys.TEACHER_ACT, states_request(np.full((4, DIM), 1 / DIM, np.float32), safe, ActRequest))
+    reply = teacher_ask(mesh, keys.TEACHER_ACT, states_request(np.full((4, DIM), 1 / DIM, np.float32), safe, ActRequest, temperature=0))
     assert reply.actions == [12, 11, 6, 3]
 
 
@@ -165,8 +165,48 @@ def test_act_from_images_answers_the_best_safe_action_at_each_pose(mesh):
     _, model = embedded(mesh, images)
     row = np.arange(NUM_ACTIONS, dtype=np.float32)[::-1].copy() / 10  # Q falls with the index: 0 is best
     one_row_table(mesh, row, embedding_model=model)
-    reply = teacher_ask(mesh, keys.TEACHER_ACT, ActRequest(images=raw(images), safe=NDArray.of(safe)))
+    reply = teacher_ask(mesh, keys.TEACHER_ACT, ActRequest(images=raw(images), safe=NDArray.of(safe), temperature=0))
     assert reply.actions == [int(np.flatnonzero(s)[0]) if s.any() else 0 for s in safe]
+
+
+def test_act_draws_from_the_rank_targets_by_the_students_rule_at_a_temperature(mesh):
+    from services.core.draws import choose
+
+
+    row = np.arange(NUM_ACTIONS, dtype=np.float32) / 10
+    one_row_table(mesh, row)
+    safe = masks(64, seed=5)
+    draws = np.random.default_rng(6).random(64)
+    x = np.full((64, DIM), 1 / DIM, np.float32)
+    reply = teacher_ask(mesh, keys.TEACHER_ACT, states_request(x, safe, ActRequest, temperature=0.5, draws=NDArray.of(draws)))
+    q = np.tile(row, (64, 1))
+    want, _ = choose(rank_targets(safe_ranks(q, safe)), safe, 0.5, draws)
+    assert reply.actions == want.tolist()
+    assert reply.actions != best_safe_action(q, safe).tolist()  # it did draw
+
+
+def test_act_without_a_temperature_draws_at_the_teachers_own(mesh):
+    from protocol.teacher import TEACHER_ACT_TEMPERATURE
+    from services.core.draws import choose
+
+
+    row = np.arange(NUM_ACTIONS, dtype=np.float32) / 10
+    one_row_table(mesh, row)
+    safe, draws = np.ones((1, NUM_ACTIONS), bool), np.array([0.01])
+    reply = teacher_ask(mesh, keys.TEACHER_ACT, states_request(np.full((1, DIM), 1 / DIM, np.float32), safe, ActRequest,
+                                                               draws=NDArray.of(draws)))
+    want, _ = choose(rank_targets(safe_ranks(row[None], safe)), safe, TEACHER_ACT_TEMPERATURE, draws)
+    assert reply.actions == want.tolist() and reply.actions != [12]
+
+
+@pytest.mark.parametrize("draws", [[1.0], [-0.1]], ids=["one", "negative"])
+def test_act_with_draws_outside_0_1_is_bad_request_naming_draws(mesh, draws):
+    one_row_table(mesh, np.arange(NUM_ACTIONS, dtype=np.float32))
+    request = states_request(np.full((1, DIM), 1 / DIM, np.float32), np.ones((1, NUM_ACTIONS), bool), ActRequest,
+                             draws=NDArray.of(np.array(draws)))
+    with pytest.raises(RemoteError) as info:
+        teacher_ask(mesh, keys.TEACHER_ACT, request)
+    assert (info.value.code, info.value.field) == (ErrorCode.bad_request, "draws")
 
 
 # -- models ----------------------------------------------------------------------------------------
@@ -188,7 +228,7 @@ def test_a_corrupt_model_is_not_ready_naming_the_train_command(mesh):
 
 
 def test_a_model_written_while_the_service_runs_is_served_without_restart(mesh):
-    request = states_request(np.full((1, DIM), 1 / DIM, np.float32), np.ones((1, 13), bool), ActRequest)
+    request = states_request(np.full((1, DIM), 1 / DIM, np.float32), np.ones((1, 13), bool), ActRequest, temperature=0)
     one_row_table(mesh, np.eye(NUM_ACTIONS, dtype=np.float32)[4])
     assert teacher_ask(mesh, keys.TEACHER_ACT, request).actions == [4]
     path = teacher_path(mesh.data_dir, WS)
@@ -202,7 +242,7 @@ def test_a_model_written_while_the_service_runs_is_served_without_restart(mesh):
 
 
 def test_a_model_replaced_within_one_file_time_tick_is_served(mesh):
-    request = states_request(np.full((1, DIM), 1 / DIM, np.float32), np.ones((1, 13), bool), ActRequest)
+    request = states_request(np.full((1, DIM), 1 / DIM, np.float32), np.ones((1, 13), bool), ActRequest, temperature=0)
     one_row_table(mesh, np.eye(NUM_ACTIONS, dtype=np.float32)[4])
     assert teacher_ask(mesh, keys.TEACHER_ACT, request).actions == [4]
     path = teacher_path(mesh.data_dir, WS)
@@ -257,7 +297,7 @@ def test_a_bad_request_is_bad_request_naming_its_field_and_the_service_answers_t
         teacher_ask(mesh, keys.TEACHER_RANKS, make())
     assert (info.value.code, info.value.field) == (ErrorCode.bad_request, field), info.value.error.message
     x, safe = _valid()
-    assert teacher_ask(mesh, keys.TEACHER_ACT, states_request(x, safe, ActRequest)).actions == [12, 12]
+    assert teacher_ask(mesh, keys.TEACHER_ACT, states_request(x, safe, ActRequest, temperature=0)).actions == [12, 12]
 
 
 def test_images_fewer_than_safe_masks_are_bad_request_on_images(mesh):
