@@ -19,13 +19,19 @@ import sys
 import numpy as np
 
 from benchmarks import page
+from protocol import keys
+from protocol.sim import InfoReply, InfoRequest
 from services.evaluate.episodes import evaluate, make_planner
+from services.evaluate.pictures import MapView, Panel, draw_panels
 from services.mesh.config import MeshConfig, open_session
+from services.mesh.runtime import call
 
 TITLE = "Where failed test episodes end"
 
 BINS_M = (0.5, 1.0, 2.0)
 """upper edges of the final-distance bins, metres (the last bin is everything beyond)"""
+PICTURE_FAILURES = 8
+"""failed episodes drawn per planner with --picture"""
 NEAR_M = 1.0
 """a failure that ends nearer than this got to the goal and did not finish"""
 LOOP_STEPS, LOOP_RADIUS_M = 20, 1.0
@@ -51,9 +57,12 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--picture", metavar="PNG", help="draw up to 8 failed episodes of each planner, one row per "
+                    "planner, in this file (the start dot red, the goal green)")
     page.add_out_option(ap, "measure_failures")
     a = ap.parse_args()
     cfg = MeshConfig.from_env()
+    rows = []
     with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.measure_failures"):
         for name in a.planners:
             planner = make_planner(name, session, a.workspace, cfg.prefix, seed=a.seed, fpv_size=64, data_dir=None)
@@ -71,6 +80,14 @@ def main() -> int:
                   f"{a.workspace} {name}: success {100 * row['success_rate']:.1f}%, {len(d)} failures ending at "
                   + ", ".join(f"{k}: {v}" for k, v in counts.items())
                   + "; " + ", ".join(f"{k} {v}" for k, v in kinds.items()), flush=True)
+            rows.append([Panel(np.asarray(r["trajectory"]), f"{name}, {r['id'].rsplit('-', 1)[-1]}: {failure_kind(r)}, "
+                               f"{r['final_distance_m']:.2f} m") for r in failed[:PICTURE_FAILURES]])
+        if a.picture:
+            info = call(session, keys.SIM_INFO.key(cfg.prefix, workspace=a.workspace), InfoRequest(include_grid=True),
+                        InfoReply, timeout=10.0)
+            draw_panels(a.picture, MapView.from_info(info), [r for r in rows if r] or [[None]],
+                        title=f"failed test episodes on {a.workspace} (seed {a.seed})")
+            print(f"drew {a.picture}")
     return 0
 
 
