@@ -301,6 +301,7 @@ def teacher_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> boo
     demo would train it with (seed, budget, starts near the goal, NNQL), so that a changed default
     retrains it; where files went and how often it checkpointed do not count."""
     from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
+    from services.sim.workspaces import load_workspace
     from services.teacher import train as teacher_train
     from services.teacher.nnql import NNQL, NNQLError
 
@@ -309,10 +310,14 @@ def teacher_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> boo
         fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
     except (NNQLError, ArtefactError, FileNotFoundError, OSError):
         return False
-    ignored = {"workspace", *teacher_train.RESUME_MAY_CHANGE}
-    want = {k: v for k, v in dataclasses.asdict(teacher_config(profile, ws, train_seed)).items() if k not in ignored}
+    config = teacher_config(profile, ws, train_seed)
+    # the budget counts as the episodes it gives this workspace: a new cap it is under does not retrain it
+    ignored = {"workspace", *teacher_train.RESUME_MAY_CHANGE, *teacher_train.BUDGET_FIELDS}
+    want = {k: v for k, v in dataclasses.asdict(config).items() if k not in ignored}
     saved = meta.get("config", {})
+    episodes = teacher_train.planned_episodes(config, load_workspace(ws.name).free_area_m2())
     return (bool(meta.get("finished")) and meta.get("embedding_model") == fpv.meta.get("run_name")
+            and int(meta.get("planned_episodes", -1)) == episodes
             and all(saved.get(k, teacher_train.ABSENT_MEANT.get(k)) == v for k, v in want.items()))
 
 

@@ -26,8 +26,7 @@ STAGES = ("embedding", "invariance", "teacher", "distill", "student")
 
 
 def free_area_m2(name: str) -> float:
-    ws = load_workspace(name)
-    return float(ws.free.sum()) * ws.resolution ** 2
+    return load_workspace(name).free_area_m2()
 
 
 def main() -> int:

@@ -75,6 +75,10 @@ class Workspace:
         """bool (H, W): True where the cell is free floor."""
         return self.occupancy == FREE
 
+    def free_area_m2(self) -> float:
+        """Free floor, m^2: the free cells times the cell area (what the teacher's budget scales with)."""
+        return float(self.free.sum()) * self.resolution ** 2
+
     def free_bbox(self) -> tuple[float, float, float, float]:
         """Bounding box of free space, world frame: (x_min, y_min, x_max, y_max) in metres."""
         iy, ix = np.nonzero(self.free)

@@ -25,7 +25,7 @@ epsilon-greedy over the safe actions (theta_o included when safe), epsilon linea
 ``eps_start`` to ``eps_end`` over the first ``eps_fraction`` of the episodes, then constant. The
 number of episodes, and with it the decay, scales with the workspace: ``episodes_per_m2`` times
 its free area, clipped to [``min_episodes``, ``max_episodes``], unless ``episodes`` is given.
-``goal_share`` (a quarter) of the rounds start within one episode's reach of the goal.
+``goal_share`` of the rounds (none by default) start within one episode's reach of the goal.
 
 Checkpoints
 -----------
@@ -77,11 +77,11 @@ class Config:
     """episodes stepped together, one mesh call per step for all of them"""
     step_limit: int = 4
     """steps per training episode (the paper's setup)"""
-    goal_share: float = 0.25
+    goal_share: float = 0.0
     """share of the rounds whose episodes start within ``step_limit`` x 0.5 m (geodesic) of the goal, the
     reach of one training episode; 0: every start from the workspace's range, as the paper. Starts
-    drawn over the whole floor land that near the goal at a share that falls as 1 / free area, and a
-    big open floor then trains its last half metre least (docs/decisions.md)."""
+    drawn over the whole floor land that near the goal at a share that falls as 1 / free area; a
+    quarter did not help on average and left more failures at the goal (docs/results/last-half-metre.md)."""
     h: float = 0.2
     """NNQL bandwidth: a state farther than h (L2, embedding units) from every centre is a new centre"""
     k: int = 2
@@ -207,6 +207,9 @@ def epsilon_greedy(q: np.ndarray, safe: np.ndarray, eps: float, rng: np.random.G
 def run_name(config: Config) -> str:
     return f"{config.workspace}__nnql__{config.seed}__{int(time.time())}"
 
+
+BUDGET_FIELDS = ("episodes", "episodes_per_m2", "min_episodes", "max_episodes")
+"""the Config fields that together give a run its number of episodes (``planned_episodes``)"""
 
 ABSENT_MEANT = {"goal_share": 0.0}
 """what a Config field that a model saved before it existed had in effect"""

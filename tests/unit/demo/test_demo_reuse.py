@@ -81,14 +81,20 @@ def teacher_ws(tmp_path, monkeypatch):
     return demo.Workspace(WS, str(tmp_path))
 
 
-def _save_teacher(w, **config):
+def _save_teacher(w, planned: int | None = None, **config):
+    """A finished teacher of the demo's config changed by ``config`` (None: absent), with ``planned``
+    episodes (default: what that config gives the apartment)."""
     import dataclasses
 
+    from services.sim.workspaces import load_workspace
     from services.teacher.nnql import NNQL
+    from services.teacher.train import Config, planned_episodes
 
     saved = {**dataclasses.asdict(demo.teacher_config(demo.PROFILES["default"], w)), **config}
     saved = {k: v for k, v in saved.items() if v is not None}
-    NNQL().save(w.teacher, {"finished": True, "embedding_model": "fpv-run", "config": saved})
+    if planned is None:
+        planned = planned_episodes(Config(**saved), load_workspace(WS).free_area_m2())
+    NNQL().save(w.teacher, {"finished": True, "embedding_model": "fpv-run", "config": saved, "planned_episodes": planned})
 
 
 def test_a_teacher_trained_with_the_demo_s_settings_is_reused(teacher_ws):
@@ -101,13 +107,23 @@ def test_a_teacher_trained_in_another_data_folder_with_the_same_settings_is_reus
     assert demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
 
 
-def test_a_teacher_of_another_budget_is_trained_again(teacher_ws):
-    _save_teacher(teacher_ws, max_episodes=40_000)
+def test_a_teacher_whose_budget_gave_this_workspace_other_episodes_is_trained_again(teacher_ws):
+    _save_teacher(teacher_ws, episodes_per_m2=100.0, min_episodes=1_000)
     assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
 
 
-def test_a_teacher_saved_before_starts_near_the_goal_existed_is_trained_again(teacher_ws):
-    _save_teacher(teacher_ws, goal_share=None)  # absent from its config: it trained with none
+def test_a_teacher_under_another_cap_that_does_not_bind_here_is_reused(teacher_ws):
+    _save_teacher(teacher_ws, max_episodes=40_000)  # the apartment's 47 m^2 take 11,776 episodes under either cap
+    assert demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_saved_before_starts_near_the_goal_existed_is_reused_as_trained_with_none(teacher_ws):
+    _save_teacher(teacher_ws, goal_share=None)  # absent from its config: it trained with none, the default
+    assert demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+def test_a_teacher_trained_with_starts_near_the_goal_is_trained_again(teacher_ws):
+    _save_teacher(teacher_ws, goal_share=0.25)
     assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
 
 
