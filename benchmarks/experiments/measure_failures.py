@@ -57,6 +57,8 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--teacher-temperature", type=float, metavar="T",
+                    help="the teacher's acting temperature (0: greedy, the paper's); default its own")
     ap.add_argument("--picture", metavar="PNG", help="draw up to 8 failed episodes of each planner, one row per "
                     "planner, in this file (the start dot red, the goal green)")
     page.add_out_option(ap, "measure_failures")
@@ -66,6 +68,8 @@ def main() -> int:
     with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.measure_failures"):
         for name in a.planners:
             planner = make_planner(name, session, a.workspace, cfg.prefix, seed=a.seed, fpv_size=64, data_dir=None)
+            if name == "teacher" and a.teacher_temperature is not None:
+                planner.temperature = a.teacher_temperature
             summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, prefix=cfg.prefix)
             d = np.array([r["final_distance_m"] for r in records if not r["success"]])
             edges = (0.0, *BINS_M, np.inf)
