@@ -151,7 +151,8 @@ EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest
 
 TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply,
                          "Q values, ranks and reciprocal-rank targets")
-TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply, "the teacher's safe action, drawn from its rank targets (greedy at T = 0)")
+TEACHER_ACT = Endpoint("teacher/{workspace}/act", "query", teacher.ActRequest, teacher.ActReply,
+                       "the teacher's safe action, drawn from its rank targets (greedy at T = 0)")
 
 KD_SAMPLES = Endpoint("kd/{workspace}/samples", "publish", None, distill.KdSample, "distillation samples as they are made")
 KD_DATASET = Endpoint("kd/{workspace}/dataset", "query", distill.DatasetRequest, distill.DatasetReply, "the distillation data set, paged")
