@@ -50,6 +50,11 @@ def failure_kind(record: dict) -> str:
     return "wandering"
 
 
+def failure_kinds(failed: list[dict]) -> dict[str, int]:
+    """How many of the failed records are of each kind (``failure_kind``)."""
+    return {k: sum(failure_kind(r) == k for r in failed) for k in ("near", "looping", "wandering")}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--workspace", default="apartment")
@@ -75,7 +80,7 @@ def main() -> int:
             edges = (0.0, *BINS_M, np.inf)
             counts = {f"{lo:g}-{hi:g} m": int(((d >= lo) & (d < hi)).sum()) for lo, hi in zip(edges, edges[1:])}
             failed = [r for r in records if not r["success"]]
-            kinds = {k: sum(failure_kind(r) == k for r in failed) for k in ("near", "looping", "wandering")}
+            kinds = failure_kinds(failed)
             row = {"workspace": a.workspace, "planner": name, "success_rate": summary["success_rate"], "failures": int(len(d)),
                    "failures_by_final_distance": counts, "failure_median_m": float(np.median(d)) if len(d) else None,
                    "failures_by_kind": kinds,

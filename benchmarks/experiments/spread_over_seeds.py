@@ -13,17 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 from pathlib import Path
+
+from benchmarks.experiments import table_i_seeds
 
 STUDENT_MIN = 0.95
 
 
 def spread(values: list[float], scale: float = 100.0, digits: int = 1) -> str:
-    if len(values) == 1:
-        return f"{scale * values[0]:.{digits}f}"
-    return " / ".join(f"{scale * v:.{digits}f}" for v in (min(values), statistics.median(values), max(values)))
+    """table_i_seeds' min / median / max, or the one value of a single run."""
+    return f"{scale * values[0]:.{digits}f}" if len(values) == 1 else table_i_seeds.spread(values, scale, digits)
 
 
 def tables(runs: list[tuple[int, list[dict]]]) -> str:
@@ -47,8 +47,9 @@ def tables(runs: list[tuple[int, list[dict]]]) -> str:
         teacher = dict(p.get("teacher", []))
         for seed, s in p.get("student:mlp", []):
             t = teacher.get(seed)
-            out.append(f"| {seed} | {ws} | {100 * t['success_rate']:.1f} | {100 * s['success_rate']:.1f} | {s['spl']:.3f} | "
-                       + ("yes" if s["success_rate"] >= STUDENT_MIN else "**no**") + " |" if t else "")
+            teacher_rate = f"{100 * t['success_rate']:.1f}" if t else "-"
+            out.append(f"| {seed} | {ws} | {teacher_rate} | {100 * s['success_rate']:.1f} | {s['spl']:.3f} | "
+                       + ("yes" if s["success_rate"] >= STUDENT_MIN else "**no**") + " |")
     return "\n".join(out)
 
 

@@ -17,7 +17,7 @@ import json
 import sys
 
 from benchmarks import page
-from benchmarks.experiments.measure_failures import failure_kind
+from benchmarks.experiments.measure_failures import failure_kinds
 from services.evaluate.episodes import TeacherPlanner, evaluate
 from services.mesh.config import MeshConfig, open_session
 
@@ -39,7 +39,7 @@ def main() -> int:
             planner = TeacherPlanner(session, a.workspace, cfg.prefix, temperature=t)
             summary, records = evaluate(session, a.workspace, planner, a.episodes, a.seed, prefix=cfg.prefix)
             failed = [r for r in records if not r["success"]]
-            kinds = {k: sum(failure_kind(r) == k for r in failed) for k in ("near", "looping", "wandering")}
+            kinds = failure_kinds(failed)
             row = {"workspace": a.workspace, "temperature": t, "success_rate": summary["success_rate"],
                    "spl": summary["spl"], "failures": len(failed), "failures_by_kind": kinds}
             print(json.dumps(row) if a.json else
