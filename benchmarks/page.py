@@ -32,6 +32,14 @@ MESH_VARIABLES = ("LMDPGN_CONNECT", "LMDPGN_LISTEN", "LMDPGN_PREFIX", "LMDPGN_ZE
 """the environment an experiment reads its mesh from (MeshConfig.from_env): part of its command"""
 
 
+def add_test_options(ap: argparse.ArgumentParser) -> None:
+    """``--episodes`` (200), ``--seed`` of the test starts (0, the demo's) and ``--json``: how an experiment
+    that scores planners on the test starts is asked."""
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the test starts (default 0, the demo's)")
+    ap.add_argument("--json", action="store_true")
+
+
 def add_out_option(ap: argparse.ArgumentParser, name: str) -> None:
     """``--out PATH``, default docs/results/{name}.md."""
     ap.add_argument("--out", type=Path, default=RESULTS / f"{name}.md", metavar="PATH",
