@@ -59,8 +59,6 @@ class MeanStudent(Student):
     def model(self, workspace: str):
         if workspace not in self.means:
             files = seed_files(self.data_dir, workspace)
-            if not files:
-                raise SystemExit(f"mean_student: no student-mlp.seed-*.pt in {self.data_dir}/models/{workspace}")
             self.means[workspace] = MeanOfStudents([load_student(f, workspace)[0] for f in files]).eval()
         return self.means[workspace]
 
@@ -72,6 +70,9 @@ def main() -> int:
     page.add_test_options(ap)
     page.add_out_option(ap, "mean-student")
     a = ap.parse_args()
+    for ws in a.workspace:  # before serving: a handler on Zenoh's thread cannot end the process
+        if not seed_files(a.data_dir, ws):
+            ap.error(f"no student-mlp.seed-*.pt in {a.data_dir}/models/{ws}: not a finished demo's data folder")
     cfg = MeshConfig.from_env()
     torch.set_num_threads(1)
     with open_session(cfg) as session, page.results_page(a.out, TITLE, "benchmarks.experiments.mean_student"):
