@@ -64,6 +64,28 @@ stop() {
 trap stop EXIT
 (cd "$root" && exec "$lmdpgn" router --listen "$endpoint" --prefix "$prefix") >"$logs/router.log" 2>&1 &
 pids+=($!)
+# the simulator gives up at once when no router answers, so the router must be listening first
+if ! "$py" - "$port" "${pids[0]}" <<'PY'
+import os, socket, sys, time
+port, router = int(sys.argv[1]), int(sys.argv[2])
+deadline = time.monotonic() + 60.0
+while time.monotonic() < deadline:
+    try:
+        os.kill(router, 0)
+    except ProcessLookupError:
+        sys.exit("the router exited before it listened")
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+        sys.exit(0)
+    except OSError:
+        time.sleep(0.1)
+sys.exit(f"no router listening on 127.0.0.1:{port} within 60 s")
+PY
+then
+    echo "FAIL  live mesh: the router did not listen; its log:" >&2
+    tail -n 20 "$logs/router.log" >&2
+    exit 1
+fi
 (cd "$root" && exec "$lmdpgn" serve sim --workspace apartment --connect "$endpoint" --prefix "$prefix") >"$logs/sim.log" 2>&1 &
 pids+=($!)
 # live.mjs waits for the simulator's liveliness token (60 s at most) before its first request
