@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from protocol.common import Image, Message, NDArray
+from protocol.embedding import LMD_CLASSES
 from protocol.limits import MAX_DATASET_PAGE
 
 
@@ -15,8 +16,7 @@ class KdSample(Message):
     episode: str
     step: int
     lmd: NDArray = Field(description="float32 (C,) local map descriptor: the L1-normalised reciprocal-rank embedding "
-                                     "over the LMD classifier's C classes (embed/{ws}/lmd's rre row), C = place cells x "
-                                     "frame bins of its artefact, 600 with the defaults (50 cells x 12 bins)")
+                                     "over the LMD classifier's C classes (embed/{ws}/lmd's rre row); " + LMD_CLASSES)
     phi_deg: float = Field(description="canonicalising rotation of the local map, degrees counter-clockwise")
     shift: int = Field(description="cyclic shift of actions 1..12 that phi implies (round(phi/30) mod 12)")
     target: NDArray = Field(description="float32 (13,) teacher target in the canonical frame")

@@ -147,7 +147,8 @@ ORACLE_BEST_ACTION = Endpoint("oracle/{workspace}/best_action", "query", oracle.
 EMBED_FPV = Endpoint("embed/{workspace}/fpv", "query", embedding.FpvEmbedRequest, embedding.FpvEmbedReply,
                      "first-person images to 600-dim RRE")
 EMBED_LMD = Endpoint("embed/{workspace}/lmd", "query", embedding.LmdEmbedRequest, embedding.LmdEmbedReply,
-                     "local maps to phi and the LMD RRE over the artefact's C classes (600 with the defaults: 50 cells x 12 frame bins)")
+                     "local maps to phi and the LMD RRE over the artefact's C classes (600 to 2,400 with the defaults: "
+                     "cells x 12 frame bins)")
 
 TEACHER_RANKS = Endpoint("teacher/{workspace}/ranks", "query", teacher.RanksRequest, teacher.RanksReply,
                          "Q values, ranks and reciprocal-rank targets")

@@ -123,6 +123,6 @@ MAX_MODEL_CLASSES = 100_000
 MAX_MODEL_WIDTH = 1024
 """channels of the first stage a classifier artefact's metadata may claim"""
 
-MAX_STUDENT_INPUT = 4096
-"""descriptor length a student artefact's metadata may claim (the LMD has 600 classes with the defaults, 2,400 on
-the 20 x 10 grid)"""
+MAX_STUDENT_INPUT = 16_384
+"""descriptor length a student artefact's metadata may claim (the LMD has 600 to 2,400 classes with the
+defaults, protocol.embedding.LMD_CLASSES; room for a finer grid by hand)"""

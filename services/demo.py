@@ -271,21 +271,28 @@ def _newer(a: Path, b: Path) -> bool:
     return a.stat().st_mtime_ns >= b.stat().st_mtime_ns
 
 
-def embedding_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> bool:
-    """Both classifiers load, were trained with ``train_seed``, the first-person one of the profile's
-    backbone and image size, the local-map one with the trainer's frame bins (an LMD of another
-    layout is retrained)."""
+def embedding_matches(profile: Profile, ws: Workspace, train_seed: int = 0) -> tuple[bool, bool]:
+    """Whether each classifier, (first-person, local map), loads and was trained as this demo would
+    train it: with ``train_seed``, the first-person one of the profile's backbone and image size,
+    the local-map one with the trainer's frame bins and the cells the trainer would pick (an LMD
+    of another layout is retrained; the first-person one, and with it the teacher, is kept)."""
     from services.embedding import train_lmd
     from services.embedding.artefacts import ArtefactError, artefact_path, load_artefact
 
     try:
         fpv = load_artefact(artefact_path(ws.path("models"), ws.name, "fpv"), ws.name, "fpv")
+    except (ArtefactError, FileNotFoundError, OSError):
+        return False, False
+    fpv_ok = (fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
+              and fpv.meta.get("seed", 0) == train_seed)
+    try:
         lmd = load_artefact(artefact_path(ws.path("models"), ws.name, "lmd"), ws.name, "lmd")
     except (ArtefactError, FileNotFoundError, OSError):
-        return False
-    return (fpv.meta.get("backbone") == profile.fpv_backbone and int(fpv.meta.get("input_size", 0)) == profile.fpv_size
-            and int(lmd.meta.get("frame_bins", 1)) == train_lmd.Config().frame_bins
-            and fpv.meta.get("seed", 0) == train_seed and lmd.meta.get("seed", 0) == train_seed)
+        return fpv_ok, False
+    config = dataclasses.replace(train_lmd.Config(workspace=ws.name), **dict(profile.lmd_overrides))
+    lmd_ok = (int(lmd.meta.get("frame_bins", 1)) == config.frame_bins and lmd.meta.get("seed", 0) == train_seed
+              and lmd.grid == train_lmd.lmd_grid(config, fpv.grid))
+    return fpv_ok, lmd_ok
 
 
 def teacher_config(profile: Profile, ws: Workspace, train_seed: int = 0):
@@ -433,15 +440,19 @@ def train_workspace(profile: Profile, ws: Workspace, stages: Stages, session, cf
     where = dict(workspace=ws.name, data_dir=ws.data_dir, seed=train_seed)
     try:
         with stages.stage(f"{ws.name}: embedding") as say:
-            if embedding_matches(profile, ws, train_seed):
+            fpv_ok, lmd_ok = embedding_matches(profile, ws, train_seed)
+            if fpv_ok and lmd_ok:
                 say(f"reused {ws.path('models', ws.name)}/{{fpv,lmd}}.pt")
             else:
                 fpv = dataclasses.replace(train_fpv.Config(**where, backbone=profile.fpv_backbone, image_size=profile.fpv_size),
                                           **dict(profile.fpv_overrides))
                 lmd = dataclasses.replace(train_lmd.Config(**where), **dict(profile.lmd_overrides))
-                log.info("training the classifiers of %s: %s, %s", ws.name, fpv, lmd)
-                r = embedding_jobs.train_embedding(session, fpv, lmd, cfg.prefix)
-                say(f"trained: FPV top-1 {r['fpv_top1']:.3f} (cell {r['fpv_cell_top1']:.3f}), LMD top-1 {r['lmd_top1']:.3f}")
+                only = "lmd" if fpv_ok else None
+                log.info("training the classifiers of %s (%s): %s, %s", ws.name, only or "both", fpv, lmd)
+                r = embedding_jobs.train_embedding(session, fpv, lmd, cfg.prefix, only=only)
+                fpv_part = (f"reused {ws.path('models', ws.name)}/fpv.pt" if fpv_ok
+                            else f"trained: FPV top-1 {r['fpv_top1']:.3f} (cell {r['fpv_cell_top1']:.3f})")
+                say(f"{fpv_part}, LMD top-1 {r['lmd_top1']:.3f}")
         if profile.invariance_places:
             with stages.stage(f"{ws.name}: invariance") as say:
                 r = embedding_jobs.invariance(session, ws.name, profile.invariance_places, noise=False, prefix=cfg.prefix)

@@ -24,6 +24,9 @@ def _train_embedding(a, workspace: str, data_dir: str) -> dict:
 
     fpv = config_from_args(train_fpv.Config, a, "fpv-", workspace=workspace, data_dir=data_dir)
     lmd = config_from_args(train_lmd.Config, a, "lmd-", workspace=workspace, data_dir=data_dir)
+    if bool(lmd.grid_long) != bool(lmd.grid_short):
+        raise UsageError(f"--lmd-grid-long and --lmd-grid-short go together (got {lmd.grid_long} x {lmd.grid_short}); "
+                         "leave both out for the cells --lmd-cell-max-m picks")
     with mesh_session(a) as session:
         check_served(session, mesh_config(a).prefix, workspace)
         return jobs.train_embedding(session, fpv, lmd, mesh_config(a).prefix, only=getattr(a, "only", None))

@@ -2,7 +2,7 @@
 one, their targets averaged (docs/design.md §7, the paper's "sampling-efficient KD").
 
 The test of "the same place": the cosine similarity of the two local map descriptors
-(reciprocal-rank embeddings over the LMD classes, 600 with the defaults, all of one norm for a
+(reciprocal-rank embeddings over the LMD classes, 600 to 2,400 with the defaults, all of one norm for a
 given K) is at least
 ``threshold``. Samples are taken in the order they were made; each joins the most similar merged
 sample if that one passes the test, else it starts a new one. A merged sample keeps the
@@ -23,7 +23,7 @@ DEFAULT_THRESHOLD = 0.98
 
 class Merged(NamedTuple):
     lmd: np.ndarray
-    """float32 (M, D) the first member's descriptor (D: the LMD classes, 600 with the defaults)"""
+    """float32 (M, D) the first member's descriptor (D: the LMD classes, 600 to 2,400 with the defaults)"""
     target: np.ndarray
     """float32 (M, 13) mean canonical target of the members"""
     safe: np.ndarray

@@ -18,11 +18,10 @@ Heading bins: ``h = round(psi / 30) mod 12`` with psi in degrees counter-clockwi
 
 FPV place class ``i = c * 12 + h`` (600 classes); LMD class = cell ``c = i // 12`` (50).
 
-A finer layout (``from_bbox(bbox, long_side=20, short_side=10)``, 200 cells of a quarter of
-the area) is an option of the LMD classifier alone (``train_lmd.Config.grid_long`` /
-``grid_short``, recorded in its artefact's ``place_grid``); the FPV classes, and with them the
-teacher's 600 -> 50 folding, always use the 10 x 5 layout. With an even refinement (20 x 10 of
-10 x 5) each coarse cell is exactly 2 x 2 fine cells (:meth:`PlaceGrid.coarse_cell`).
+The LMD classifier alone cuts these cells finer where they are large (``train_lmd.lmd_grid``:
+up to 2 x 2, e.g. 20 x 10, recorded in its artefact's ``place_grid``); the FPV classes, and with
+them the teacher's 600 -> 50 folding, always use the 10 x 5 layout. With an even refinement
+(20 x 10 of 10 x 5) each coarse cell is exactly 2 x 2 fine cells (:meth:`PlaceGrid.coarse_cell`).
 """
 
 from __future__ import annotations

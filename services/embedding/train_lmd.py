@@ -1,7 +1,8 @@
-"""Train the local-map place classifier (50 cells x 12 frame bins; docs/design.md §4), CleanRL style.
+"""Train the local-map place classifier (cells x 12 frame bins; docs/design.md §4), CleanRL style.
 
-``train(config, render, grid, fits) -> metrics``: sample ``per_class`` poses in each of the 50
-cells (headings uniform), render their local maps through ``render`` (see :mod:`dataset`),
+``train(config, render, grid, fits) -> metrics``: pick the cells (:func:`lmd_grid`: the paper's
+10 x 5, each cut in up to 2 x 2 where a side exceeds 1.25 m), sample ``per_class`` poses in each
+cell (headings uniform), render their local maps through ``render`` (see :mod:`dataset`),
 canonicalise them (:mod:`lmd`, the reference region below), train the CNN on the canonical
 maps with cross-entropy, score a held-out set drawn with another seed, save the artefact.
 Metrics: ``lmd_top1`` (the classes, held out), ``lmd_cell_top1`` (their cells) and
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -59,7 +61,7 @@ class Config:
     map_size: int = 51
     """side of the square local maps, pixels (51 = 0.1 m per pixel over the 2.5 m radius)"""
     per_class: int = 100
-    """training local maps per cell (50 cells) and epoch, headings uniform over 360 degrees"""
+    """training local maps per cell and epoch, headings uniform over 360 degrees"""
     fresh_epochs: bool = False
     """draw, render and canonicalise new training poses every epoch instead of reusing one set"""
     width: int = 32
@@ -93,10 +95,19 @@ class Config:
     room for the robot, at uniform positions and headings of a seed of their own"""
     compass_epochs: int = 10
     """walls_compass: passes of the compass over its maps"""
-    grid_long: int = LONG_SIDE_CELLS
-    """place cells along the longer side of the free-space box (the LMD classes; 10 x 5 is the
-    paper's layout, which the FPV classes keep, docs/design.md §3); recorded in the artefact"""
-    grid_short: int = SHORT_SIDE_CELLS
+    cell_max_m: float = 1.25
+    """the longest side an LMD cell may have, metres: each side of the paper's 10 x 5 cells (which
+    the FPV classes keep, docs/design.md §3) is cut into the fewest equal parts, at most
+    ``max_split``, that bring it to this or below, so the cells follow the building (half the
+    local map's 2.5 m radius: a descriptor that changes within the last metres before the goal;
+    docs/decisions.md); 0 keeps the paper's cells. The grid is recorded in the artefact"""
+    max_split: int = 2
+    """the most parts one side of a paper cell is cut into (2: at most 200 cells, 2,400 classes,
+    four times the training maps of the paper's grid)"""
+    grid_long: int = 0
+    """place cells along the longer side of the free-space box, with ``grid_short``: this layout
+    instead of the one ``cell_max_m`` picks; 0 (default): picked by ``cell_max_m``"""
+    grid_short: int = 0
     """place cells along the shorter side (see grid_long)"""
     frame_bins: int = 12
     """classes per cell by the world direction of the canonical axis (psi + phi), in bins of
@@ -113,7 +124,8 @@ class Config:
         "seed": (0, 2**63 - 1), "epochs": (1, 10_000), "batch_size": (1, 4096), "lr": (1e-8, 1), "weight_decay": (0, 1),
         "map_size": (11, 255), "per_class": (1, 10_000), "width": (1, 1024), "val_per_class": (1, 10_000),
         "sector_deg": (1, 360), "r_min": (0, 1), "r_max": (0, 1), "step_deg": (0.1, 90), "smooth_deg": (0, 180),
-        "grid_long": (1, 100), "grid_short": (1, 100), "frame_bins": (1, 36), "rre_k": (1, 4096), "threads": (1, 256),
+        "cell_max_m": (0, 100), "max_split": (1, 10), "grid_long": (0, 100), "grid_short": (0, 100),
+        "frame_bins": (1, 36), "rre_k": (1, 4096), "threads": (1, 256),
         "compass_maps": (10, 1_000_000), "compass_epochs": (1, 1000)}
     """the range of each number on the command line (services/core/configs.py)"""
 
@@ -131,11 +143,23 @@ class Config:
 
 
 def lmd_grid(config: Config, grid: PlaceGrid) -> PlaceGrid:
-    """The LMD classes: ``grid`` itself (the layout shared with the FPV classes, 10 x 5) with the
-    default counts, else a layout of ``grid_long x grid_short`` cells over the same bbox."""
-    if (config.grid_long, config.grid_short) == (LONG_SIDE_CELLS, SHORT_SIDE_CELLS):
+    """The LMD cells over ``grid``'s bbox (``grid``: the 10 x 5 layout shared with the FPV classes).
+
+    ``grid_long x grid_short`` when both are given; else each cell side of ``grid`` (metres) cut
+    into ``ceil(side / cell_max_m)`` equal parts, clipped to 1..``max_split``; ``grid`` itself
+    when no side is cut (or ``cell_max_m`` is 0)."""
+    if config.grid_long or config.grid_short:
+        if not (config.grid_long and config.grid_short):
+            raise ValueError(f"grid_long and grid_short go together, got {config.grid_long} x {config.grid_short}")
+        if (config.grid_long, config.grid_short) == (LONG_SIDE_CELLS, SHORT_SIDE_CELLS):
+            return grid
+        return PlaceGrid.from_bbox(grid.bbox, config.grid_long, config.grid_short)
+    if config.cell_max_m <= 0:
         return grid
-    return PlaceGrid.from_bbox(grid.bbox, config.grid_long, config.grid_short)
+    kx, ky = (min(config.max_split, max(1, math.ceil(side / config.cell_max_m - 1e-9))) for side in grid.cell_size)
+    if (kx, ky) == (1, 1):
+        return grid
+    return PlaceGrid(grid.bbox, grid.n_cols * kx, grid.n_rows * ky)
 
 
 def frame_bin(psi_deg: np.ndarray, phi_deg: np.ndarray, bins: int) -> np.ndarray:

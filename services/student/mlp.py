@@ -1,7 +1,7 @@
 """The student MLP (docs/design.md §7): D -> 2048 -> 1024 -> 13, ReLU, softmax; KL loss.
 
 Inputs are local map descriptors (the reciprocal-rank embedding over the LMD classifier's D
-classes: place cells x frame bins, 600 with the defaults; 50 in the paper); outputs are
+classes: place cells x frame bins, 600 to 2,400 with the defaults; 50 in the paper); outputs are
 probabilities over the 13 actions in the canonical frame of the local map (theta_o and the
 12 subgoals at 0.5 m, 30 degrees apart from the canonical axis).
 """

@@ -1,6 +1,6 @@
 """A student on the mesh: ``student/{name}/{ws}/act``, local maps and safe masks to actions.
 
-local map -> ``embed/{ws}/lmd`` (phi and the descriptor over the LMD classes, 600 with the defaults)
+local map -> ``embed/{ws}/lmd`` (phi and the descriptor over the LMD classes, 600 to 2,400 with the defaults)
 -> MLP -> probabilities over the canonical actions -> back to the robot's frame by phi
 (protocol/actions.py) -> safe mask -> an action drawn at the temperature (protocol/student.py: 0.2
 unless the request names one; the most probable at 0).

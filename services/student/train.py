@@ -1,6 +1,7 @@
 """Train the student MLP on the distillation data set (docs/design.md §7), top to bottom.
 
-Data: the transfer module's samples, local map descriptor (D: the LMD classifier's classes, 600 by default) -> canonical target (13), merged
+Data: the transfer module's samples, local map descriptor (D: the LMD classifier's classes, 600-2,400 by
+default) -> canonical target (13), merged
 (sampling-efficient KD) or raw. Loss: KL(target || student). Adam, lr 0.001, batch 32 (the
 paper's). A held-out tenth of the samples (drawn with the seed) reports the loss and how often
 the student's best safe action is the teacher's; the epoch with the lowest held-out loss is kept.

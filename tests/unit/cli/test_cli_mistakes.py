@@ -76,6 +76,11 @@ def test_a_config_number_outside_its_range_is_refused(capsys):
     assert info.value.code == 2 and "--parallel: 0 is outside 1..1024" in said(capsys)
 
 
+def test_one_lmd_grid_count_without_the_other_is_refused_before_the_mesh(capsys):
+    code, line = run(["train", "embedding", "--workspace", "house", "--only", "lmd", "--lmd-grid-long", "20"], capsys)
+    assert code == 2 and "--lmd-grid-long and --lmd-grid-short go together" in line
+
+
 def test_out_into_a_missing_folder_is_refused_before_any_work(tmp_path, capsys):
     code, line = run(["sim", "show", "--workspace", "apartment", "--out", str(tmp_path / "no" / "x.png")], capsys)
     assert code == 2 and "does not exist (create it first)" in line

@@ -130,3 +130,36 @@ def test_a_teacher_trained_with_starts_near_the_goal_is_trained_again(teacher_ws
 def test_a_teacher_of_another_seed_is_trained_again(teacher_ws):
     _save_teacher(teacher_ws, seed=1)
     assert not demo.teacher_matches(demo.PROFILES["default"], teacher_ws)
+
+
+# -- the classifiers ----------------------------------------------------------------------------------
+
+def _classifiers(monkeypatch, lmd_grid, *, seed=0):
+    """load_artefact stood in for: a first-person classifier of the default profile on a 19.6 x 11.6 m
+    box (cells of 1.96 x 2.32 m, as the house's) and a local-map one of ``lmd_grid``."""
+    from services.embedding import artefacts
+    from services.embedding.places import PlaceGrid
+
+    profile = demo.PROFILES["default"]
+    paper = PlaceGrid.from_bbox((0.0, 0.0, 19.6, 11.6))
+
+    class Art:
+        def __init__(self, meta, grid):
+            self.meta, self.grid = meta, grid
+
+    fpv = Art({"backbone": profile.fpv_backbone, "input_size": profile.fpv_size, "seed": seed}, paper)
+    lmd = Art({"frame_bins": 12, "seed": seed}, lmd_grid(paper))
+    monkeypatch.setattr(artefacts, "load_artefact", lambda path, ws, kind: fpv if kind == "fpv" else lmd)
+    return profile
+
+
+def test_an_lmd_of_the_cells_the_trainer_picks_is_reused(tmp_path, monkeypatch):
+    from services.embedding.places import PlaceGrid
+
+    profile = _classifiers(monkeypatch, lambda g: PlaceGrid(g.bbox, 20, 10))
+    assert demo.embedding_matches(profile, demo.Workspace("house", str(tmp_path))) == (True, True)
+
+
+def test_an_lmd_of_the_paper_cells_where_the_trainer_cuts_them_is_retrained_and_the_fpv_kept(tmp_path, monkeypatch):
+    profile = _classifiers(monkeypatch, lambda g: g)
+    assert demo.embedding_matches(profile, demo.Workspace("house", str(tmp_path))) == (True, False)

@@ -1,4 +1,4 @@
-"""The finer LMD place grid (20 x 10), an option of the local-map classifier only."""
+"""The LMD place cells: the paper's 10 x 5 cut finer where its cells are large (the local-map classifier only)."""
 
 from __future__ import annotations
 
@@ -33,9 +33,37 @@ def test_fine_layout_and_its_two_by_two_containment():
         FINE.coarse_cell(0, PlaceGrid.from_bbox((0.0, 0.0, 9.0, 5.0)))
 
 
-def test_lmd_config_picks_the_grid():
-    assert train_lmd.lmd_grid(train_lmd.Config(), COARSE) is COARSE
-    assert train_lmd.lmd_grid(train_lmd.Config(grid_long=20, grid_short=10), COARSE) == FINE
+def test_the_paper_cells_stay_where_no_side_exceeds_cell_max_m():
+    small = PlaceGrid.from_bbox((0.0, 0.0, 12.5, 6.25))  # cells of 1.25 x 1.25 m
+    assert train_lmd.lmd_grid(train_lmd.Config(), small) is small
+
+
+def test_a_side_longer_than_cell_max_m_is_cut_in_two():
+    assert train_lmd.lmd_grid(train_lmd.Config(cell_max_m=0.5), COARSE) == FINE  # cells of 1 x 1 m
+    wide = PlaceGrid.from_bbox((0.0, 0.0, 20.0, 5.0))  # cells of 2 x 1 m: only x is cut
+    got = train_lmd.lmd_grid(train_lmd.Config(cell_max_m=1.25), wide)
+    assert (got.n_cols, got.n_rows, got.bbox) == (20, 5, wide.bbox)
+    assert max(got.cell_size) <= 1.25
+
+
+def test_no_side_is_cut_in_more_than_max_split_parts():
+    big = PlaceGrid.from_bbox((0.0, 0.0, 100.0, 50.0))  # cells of 10 x 10 m
+    got = train_lmd.lmd_grid(train_lmd.Config(), big)
+    assert (got.n_cols, got.n_rows) == (20, 10)
+    got3 = train_lmd.lmd_grid(train_lmd.Config(max_split=3), big)
+    assert (got3.n_cols, got3.n_rows) == (30, 15)
+
+
+def test_cell_max_m_zero_keeps_the_paper_cells():
+    big = PlaceGrid.from_bbox((0.0, 0.0, 100.0, 50.0))
+    assert train_lmd.lmd_grid(train_lmd.Config(cell_max_m=0), big) is big
+
+
+def test_explicit_counts_override_cell_max_m():
+    assert train_lmd.lmd_grid(train_lmd.Config(grid_long=20, grid_short=10, cell_max_m=100), COARSE) == FINE
+    assert train_lmd.lmd_grid(train_lmd.Config(grid_long=10, grid_short=5, cell_max_m=0.1), COARSE) is COARSE
+    with pytest.raises(ValueError, match="go together"):
+        train_lmd.lmd_grid(train_lmd.Config(grid_long=20), COARSE)
 
 
 def _render(poses, kind, *, size, noise=False, seed=0):

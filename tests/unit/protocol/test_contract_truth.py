@@ -38,13 +38,24 @@ def contract_draw(p: np.ndarray, safe: np.ndarray, temperature: float, draw: flo
 
 # -- item 1: the descriptor's length -----------------------------------------------------------
 
-def test_the_kd_sample_descriptor_has_as_many_values_as_the_default_lmd_classifier_has_classes():
+def test_the_kd_sample_descriptor_has_as_many_values_as_the_default_lmd_classifier_gives_its_workspace():
+    from services.embedding.places import PlaceGrid
+    from services.embedding.train_lmd import Config, lmd_grid
+    from services.sim.workspaces import load_workspace
+
+    config = Config()
+    grid = lmd_grid(config, PlaceGrid.from_workspace(load_workspace(EX["KdSample"].workspace)))
+    assert EX["KdSample"].lmd.shape == [grid.n_cells * config.frame_bins]
+
+
+def test_the_contract_states_every_descriptor_length_the_default_lmd_classifier_can_have():
     from services.embedding.train_lmd import Config
 
     config = Config()
-    classes = config.grid_long * config.grid_short * config.frame_bins
-    assert EX["KdSample"].lmd.shape == [classes]
-    assert f"{classes} with the defaults" in SCHEMAS["KdSample"]["properties"]["lmd"]["description"]
+    lengths = {50 * kx * ky * config.frame_bins for kx in range(1, config.max_split + 1) for ky in range(1, config.max_split + 1)}
+    described = SCHEMAS["KdSample"]["properties"]["lmd"]["description"]
+    assert all(f"{n:,}" in described for n in lengths), (sorted(lengths), described)
+    assert f"{config.cell_max_m} m" in described and f"{config.max_split} x {config.max_split}" in described
 
 
 # -- item 2: schema_version --------------------------------------------------------------------
