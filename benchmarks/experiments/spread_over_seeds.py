@@ -4,7 +4,8 @@ from an empty data folder and may split one seed's workspaces over several repor
     python -m benchmarks.experiments.spread_over_seeds --reports 0=runs/real0/latest 0=runs/nav0/latest 1=runs/real1/latest
 
 Each ``SEED=FOLDER`` names a report folder (``report.json``) and the training seed it was made
-with. It prints two markdown tables: the spread per workspace (the seeds it has, a single value
+with; ``SEED=FOLDER@WS,WS`` takes only those workspaces from it (a run that retrained some of
+its workspaces beside one that kept the rest). It prints two markdown tables: the spread per workspace (the seeds it has, a single value
 where it has one), and every run with whether its student reached 95 %. Only the paper robot's
 scores count. ``benchmarks/experiments/table_i_seeds.py`` makes the README's page from runs from empty.
 """
@@ -61,12 +62,20 @@ def main() -> int:
     for item in a.reports:
         seed, sep, folder = item.partition("=")
         if not sep or not seed.isdigit():
-            ap.error(f"--reports: {item!r} is not SEED=FOLDER")
+            ap.error(f"--reports: {item!r} is not SEED=FOLDER or SEED=FOLDER@WS,WS")
+        folder, at, only = folder.partition("@")
         path = Path(folder) / "report.json"
         try:
-            runs.append((int(seed), json.loads(path.read_text())))
+            entries = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
             ap.error(f"--reports: cannot read {path} ({exc})")
+        if at:
+            wanted = set(only.split(","))
+            missing = wanted - {e["workspace"] for e in entries}
+            if missing:
+                ap.error(f"--reports: {path} has no workspace {', '.join(sorted(missing))}")
+            entries = [e for e in entries if e["workspace"] in wanted]
+        runs.append((int(seed), entries))
     print(tables(runs))
     return 0
 
