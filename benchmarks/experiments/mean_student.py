@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -24,7 +23,7 @@ from torch import nn
 from benchmarks import page
 from services.evaluate.episodes import StudentPlanner, evaluate
 from services.mesh.config import MeshConfig, open_session
-from services.mesh.runtime import Service, alive
+from services.mesh.runtime import Service, wait_for
 from services.student.service import Student, serve_student
 from services.student.train import load_student
 
@@ -79,10 +78,7 @@ def main() -> int:
         student = MeanStudent(session, NAME, a.data_dir, cfg.prefix)
         with Service(session, "student", instance=NAME, prefix=cfg.prefix) as svc:
             serve_student(svc, student)
-            for _ in range(100):  # 10 s at most for our own token to be seen
-                if ("student", NAME) in alive(session, cfg.prefix, "student", timeout=0.1):
-                    break
-                time.sleep(0.1)
+            wait_for(session, [("student", NAME)], timeout=10.0, prefix=cfg.prefix)  # our own token seen
             for ws in a.workspace:
                 row = {"workspace": ws, "seeds": len(seed_files(a.data_dir, ws))}
                 for name in ("mlp", NAME):

@@ -32,12 +32,7 @@ from services.embedding.dataset import (
     held_out_seed,
 )
 from services.embedding.lmd import DEFAULT_REGION, LEARNED_CRITERIA, ReferenceRegion
-from services.embedding.places import (
-    LONG_SIDE_CELLS,
-    SHORT_SIDE_CELLS,
-    FitsFn,
-    PlaceGrid,
-)
+from services.embedding.places import FitsFn, PlaceGrid
 
 log = logging.getLogger("lmdpgn." + __name__.removeprefix("services."))
 
@@ -146,19 +141,15 @@ def lmd_grid(config: Config, grid: PlaceGrid) -> PlaceGrid:
     """The LMD cells over ``grid``'s bbox (``grid``: the 10 x 5 layout shared with the FPV classes).
 
     ``grid_long x grid_short`` when both are given; else each cell side of ``grid`` (metres) cut
-    into ``ceil(side / cell_max_m)`` equal parts, clipped to 1..``max_split``; ``grid`` itself
-    when no side is cut (or ``cell_max_m`` is 0)."""
+    into ``ceil(side / cell_max_m)`` equal parts, clipped to 1..``max_split`` (equal to ``grid``
+    when no side is cut); ``grid`` when ``cell_max_m`` is 0."""
     if config.grid_long or config.grid_short:
         if not (config.grid_long and config.grid_short):
             raise ValueError(f"grid_long and grid_short go together, got {config.grid_long} x {config.grid_short}")
-        if (config.grid_long, config.grid_short) == (LONG_SIDE_CELLS, SHORT_SIDE_CELLS):
-            return grid
         return PlaceGrid.from_bbox(grid.bbox, config.grid_long, config.grid_short)
     if config.cell_max_m <= 0:
         return grid
     kx, ky = (min(config.max_split, max(1, math.ceil(side / config.cell_max_m - 1e-9))) for side in grid.cell_size)
-    if (kx, ky) == (1, 1):
-        return grid
     return PlaceGrid(grid.bbox, grid.n_cols * kx, grid.n_rows * ky)
 
 
@@ -207,7 +198,7 @@ def train(config: Config, render: RenderFn, grid: PlaceGrid, fits: FitsFn) -> di
     log.info("config %s", dataclasses.asdict(config))
     region = config.region
     fine = lmd_grid(config, grid)
-    tag = config.tag if fine is grid else f"{config.tag}_g{fine.n_cols}x{fine.n_rows}".lstrip("_")  # own data cache
+    tag = config.tag if fine == grid else f"{config.tag}_g{fine.n_cols}x{fine.n_rows}".lstrip("_")  # own data cache
     grid = fine
     frame, frame_metrics = (train_frame_compass(config, render, grid, fits) if region.criterion in LEARNED_CRITERIA
                             else (None, {}))

@@ -371,17 +371,20 @@ def alive(session: zenoh.Session, prefix: str | None = None, service: str | None
     return sorted(set(out))
 
 
-def wait_for(session: zenoh.Session, services: Iterable[str], timeout: float = 30.0,
+def wait_for(session: zenoh.Session, services: Iterable[str | tuple[str, str]], timeout: float = 30.0,
              prefix: str | None = None, poll_s: float = 0.05) -> None:
-    """Return once every named service has at least one live instance; else raise NoReply."""
+    """Return once every named service has at least one live instance, and every ``(service,
+    instance)`` pair named is live itself (a new replica of a service already live); else raise NoReply."""
     wanted = set(services)
     deadline = time.monotonic() + timeout
     while True:
-        live = {s for s, _ in alive(session, prefix, timeout=min(1.0, max(0.1, deadline - time.monotonic())))}
+        pairs = alive(session, prefix, timeout=min(1.0, max(0.1, deadline - time.monotonic())))
+        live = {s for s, _ in pairs} | set(pairs)
         if wanted <= live:
             return
         if time.monotonic() >= deadline:
-            raise NoReply(f"not live after {timeout:g} s: {', '.join(sorted(wanted - live))}")
+            missing = sorted(w if isinstance(w, str) else "/".join(w) for w in wanted - live)
+            raise NoReply(f"not live after {timeout:g} s: {', '.join(missing)}")
         time.sleep(poll_s)
 
 

@@ -49,49 +49,38 @@ port=$("$py" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); p
 endpoint="tcp/127.0.0.1:$port"
 prefix="conformance$port"
 logs=$(mktemp -d)
-pids=()
+run="$logs/run"
 stop() {
-    for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
-    for _ in $(seq 50); do
-        alive=0
-        for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
-        [ "$alive" = 0 ] && break
-        sleep 0.1
-    done
-    for pid in "${pids[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
+    "$lmdpgn" down --run-dir "$run" >/dev/null 2>&1 || true
     rm -rf "$logs"
 }
 trap stop EXIT
-(cd "$root" && exec "$lmdpgn" router --listen "$endpoint" --prefix "$prefix") >"$logs/router.log" 2>&1 &
-pids+=($!)
-# the simulator gives up at once when no router answers, so the router must be listening first
-if ! "$py" - "$port" "${pids[0]}" <<'PY'
-import os, socket, sys, time
-port, router = int(sys.argv[1]), int(sys.argv[2])
-deadline = time.monotonic() + 60.0
-while time.monotonic() < deadline:
-    try:
-        os.kill(router, 0)
-    except ProcessLookupError:
-        sys.exit("the router exited before it listened")
-    try:
-        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
-        sys.exit(0)
-    except OSError:
-        time.sleep(0.1)
-sys.exit(f"no router listening on 127.0.0.1:{port} within 60 s")
+# `lmdpgn up`'s own start (services/mesh/processes.py), with the simulator alone: the router first, the
+# simulator once the router accepts connections, each waited for until live (60 s at most)
+if ! (cd "$root" && "$py" - "$endpoint" "$prefix" "$run" <<'PY'
+import sys
+from pathlib import Path
+
+from services.mesh import processes
+from services.mesh.config import MeshConfig
+
+endpoint, prefix, run = sys.argv[1:]
+cfg = MeshConfig(connect=[endpoint], listen=[endpoint], prefix=prefix)
+try:
+    processes.up(cfg, ["apartment"], timeout=60.0, run_dir=Path(run),
+                 services=[("sim", "sim", ["serve", "sim", "--workspace", "apartment"])])
+except Exception as exc:  # NoReply names the process and its log
+    sys.exit(f"FAIL  live mesh: {exc}")
 PY
-then
-    echo "FAIL  live mesh: the router did not listen; its log:" >&2
-    tail -n 20 "$logs/router.log" >&2
+); then
+    echo "FAIL  live mesh: the router and the simulator did not start; their logs:" >&2
+    tail -n 20 "$run"/logs/*.log >&2
     exit 1
 fi
-(cd "$root" && exec "$lmdpgn" serve sim --workspace apartment --connect "$endpoint" --prefix "$prefix") >"$logs/sim.log" 2>&1 &
-pids+=($!)
 # live.mjs waits for the simulator's liveliness token (60 s at most) before its first request
 if ! node live.mjs --connect "$endpoint" --prefix "$prefix" --service sim --workspace apartment --python "$py"; then
     status=1
     echo "live check failed; the services' logs:" >&2
-    tail -n 20 "$logs"/*.log >&2
+    tail -n 20 "$run"/logs/*.log >&2
 fi
 exit "$status"

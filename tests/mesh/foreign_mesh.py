@@ -114,6 +114,7 @@ def services(client, mesh_cfg: MeshConfig, tmp_path: Path) -> Iterator:
               f"{collected['seconds']:.1f} s; mesh ready after {time.monotonic() - t0:.1f} s")
         assert collected["raw_samples"] >= 300, collected
         serve_datasets(service("distill"), Datasets(tmp_path))
+        wait_for(client, ["distill"], timeout=30.0, prefix=mesh_cfg.prefix)  # its first query may come at once
         yield client
 
 

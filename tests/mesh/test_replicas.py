@@ -5,7 +5,6 @@ another replica the episodes of one that goes away (services/mesh/replicas.py)."
 from __future__ import annotations
 
 import logging
-import time
 from contextlib import ExitStack
 
 import pytest
@@ -18,7 +17,7 @@ from services.evaluate.episodes import OraclePlanner, evaluate
 from services.mesh.config import open_session
 from services.mesh.processes import default_services
 from services.mesh.replicas import SpreadEpisodes, sim_replicas, split
-from services.mesh.runtime import Service, alive, ask, wait_for
+from services.mesh.runtime import Service, ask, wait_for
 from services.oracle.service import Oracle, serve_oracle
 from services.sim.episodes import EpisodeTable
 from services.sim.service import Hosted, Simulator, host, serve_simulator
@@ -56,13 +55,9 @@ class Mesh(ExitStack):
         svc = self.enter_context(Service(open_session(self.cfg), "sim", instance=name, prefix=self.cfg.prefix))
         serve_simulator(svc, simulator)
         self.replicas[svc.instance] = (svc, simulator)
-        wait_for(self.client, ["sim", "oracle"], timeout=10.0, prefix=self.cfg.prefix)
-        # "sim" is live as soon as the first replica is: wait for this one's own token (10 s at most), or a
-        # client made next may not see it on a loaded machine
-        for _ in range(100):
-            if ("sim", name) in alive(self.client, self.cfg.prefix, "sim", timeout=0.5):
-                break
-            time.sleep(0.1)
+        # "sim" is live as soon as the first replica is: wait for this one's own token too, or a client
+        # made next may not see it on a loaded machine
+        wait_for(self.client, ["oracle", ("sim", name)], timeout=10.0, prefix=self.cfg.prefix)
         return svc.instance
 
     def held(self, instance: str) -> int:

@@ -154,6 +154,12 @@ def test_liveliness_lists_the_service_and_wait_for_returns(service, client, mesh
     assert ("oracle", "test-1") in alive(client, mesh_cfg.prefix)
 
 
+def test_wait_for_a_named_instance_waits_for_that_instance_not_its_service(service, client, mesh_cfg):
+    wait_for(client, [("oracle", "test-1")], timeout=5.0, prefix=mesh_cfg.prefix)
+    with pytest.raises(NoReply, match="oracle/test-2"):
+        wait_for(client, [("oracle", "test-2")], timeout=0.5, prefix=mesh_cfg.prefix)
+
+
 def test_a_service_is_not_live_before_ready(router, client, mesh_cfg):
     svc = Service(open_session(mesh_cfg), "teacher", instance="early", prefix=mesh_cfg.prefix)
     try:

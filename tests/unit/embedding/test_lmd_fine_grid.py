@@ -35,7 +35,7 @@ def test_fine_layout_and_its_two_by_two_containment():
 
 def test_the_paper_cells_stay_where_no_side_exceeds_cell_max_m():
     small = PlaceGrid.from_bbox((0.0, 0.0, 12.5, 6.25))  # cells of 1.25 x 1.25 m
-    assert train_lmd.lmd_grid(train_lmd.Config(), small) is small
+    assert train_lmd.lmd_grid(train_lmd.Config(), small) == small
 
 
 def test_a_side_longer_than_cell_max_m_is_cut_in_two():
@@ -56,12 +56,12 @@ def test_no_side_is_cut_in_more_than_max_split_parts():
 
 def test_cell_max_m_zero_keeps_the_paper_cells():
     big = PlaceGrid.from_bbox((0.0, 0.0, 100.0, 50.0))
-    assert train_lmd.lmd_grid(train_lmd.Config(cell_max_m=0), big) is big
+    assert train_lmd.lmd_grid(train_lmd.Config(cell_max_m=0), big) == big
 
 
 def test_explicit_counts_override_cell_max_m():
     assert train_lmd.lmd_grid(train_lmd.Config(grid_long=20, grid_short=10, cell_max_m=100), COARSE) == FINE
-    assert train_lmd.lmd_grid(train_lmd.Config(grid_long=10, grid_short=5, cell_max_m=0.1), COARSE) is COARSE
+    assert train_lmd.lmd_grid(train_lmd.Config(grid_long=10, grid_short=5, cell_max_m=0.1), COARSE) == COARSE
     with pytest.raises(ValueError, match="go together"):
         train_lmd.lmd_grid(train_lmd.Config(grid_long=20), COARSE)
 
